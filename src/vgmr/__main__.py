@@ -1,0 +1,3 @@
+from vgmr.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,281 @@
+"""Configuration: one dataclass per component, scale presets, and `load_config`.
+
+`load_config(scale, **overrides)` returns a `Config` with the preset of `scale`
+applied over the defaults and then `overrides`, given as `section__field=value`
+(keyword-friendly) or as ``**{"section.field": value}``. Every field is documented
+where it is declared, cleanrl-style; an unknown scale, section or field is a
+`ValueError` that lists what is allowed.
+
+This module imports nothing heavy, so that notebooks and the command line can
+resolve a configuration before torch loads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+LEVELS = ("medium", "hard")
+
+
+@dataclass
+class EnvConfig:
+    """The board-assembly environment (`vgmr.env.AssemblyEnv`)."""
+
+    level: str = "hard"
+    """task difficulty: "medium" (2-4 pieces) or "hard" (5-8 pieces)"""
+    image_size: int = 96
+    """side of the square RGB observations in pixels (at most 128)"""
+    failure_rate: float = 0.0
+    """probability epsilon that a valid action fails (a failed insert drops the piece lying)"""
+    max_steps: int = 50
+    """episode length after which the env truncates (the paper evaluates 50 steps)"""
+
+
+@dataclass
+class VLMConfig:
+    """The VLM policy (`vgmr.models.VLMPolicy`): a LLaVA built from this config, or loaded."""
+
+    pretrained_dir: str = ""
+    """local LLaVA checkpoint directory to load (paper: LLaVA-1.5-13B); empty builds the tiny model below"""
+    image_size: int = 96
+    """side of the images the vision tower sees, in pixels (equal to env.image_size)"""
+    patch_size: int = 12
+    """side of a vision patch in pixels; (image_size / patch_size)^2 image tokens per image"""
+    vision_layers: int = 4
+    """transformer layers of the CLIP vision tower"""
+    vision_width: int = 192
+    """hidden size of the vision tower (MLP 4x wider)"""
+    vision_heads: int = 4
+    """attention heads of the vision tower"""
+    text_layers: int = 4
+    """decoder layers of the Llama language model"""
+    text_width: int = 256
+    """hidden size of the language model (MLP 4x wider); the trigger reads states of this size"""
+    text_heads: int = 4
+    """attention heads of the language model"""
+    history_len: int = 4
+    """most recent executed actions written into each prompt"""
+    num_candidates: int = 4
+    """W: candidate actions `propose` returns (beam width of the constrained beam search)"""
+    prompt_format: str = "{prompt}"
+    """chat wrapper around the prompt; LLaVA-1.5 checkpoints expect "USER: {prompt} ASSISTANT:" """
+    dtype: str = "float32"
+    """parameter dtype: float32, bfloat16 or float16 (half precision for GPUs)"""
+
+
+@dataclass
+class CriticConfig:
+    """The critic (`vgmr.models.Critic`): ResNet on (current, imagined future, goal) -> Δd."""
+
+    image_size: int = 96
+    """side of the input images in pixels (equal to env.image_size)"""
+    depths: list[int] = field(default_factory=lambda: [3, 4, 6, 3])
+    """basic blocks per stage; 3-4-6-3 is the ResNet-34 layout of the paper"""
+    hidden_sizes: list[int] = field(default_factory=lambda: [16, 32, 64, 128])
+    """channels of the four stages (ResNet-34 proper: 64-128-256-512)"""
+    embedding_size: int = 16
+    """channels of the stem convolution (ResNet-34 proper: 64)"""
+    lr: float = 1e-3
+    """AdamW learning rate (the paper: AdamW, batch 64, at most 100 epochs)"""
+
+
+@dataclass
+class TriggerConfig:
+    """The early-exit trigger (`vgmr.models.Trigger`): MLP on the VLM's last hidden state."""
+
+    in_features: int = 256
+    """size of the VLM hidden state it reads (equal to vlm.text_width; 5120 for LLaVA-1.5-13B)"""
+    hidden_size: int = 64
+    """hidden units of the two-layer MLP (the paper: 64)"""
+    positive_weight: float = 1.0
+    """w*alpha_3 of eq. 6: weight of the positive (proposal = expert) term of the BCE; < 1 down-weights the majority class"""
+    threshold: float = 0.5
+    """confidence at or above which the planner exits early with the proposal"""
+    lr: float = 1e-3
+    """AdamW learning rate (the paper: AdamW, batch 64, at most 100 epochs)"""
+
+
+@dataclass
+class DynamicsConfig:
+    """The diffusion dynamics (`vgmr.models.DiffusionDynamics`, or InstructPix2Pix at paper scale)."""
+
+    pretrained_dir: str = ""
+    """local InstructPix2Pix pipeline directory (paper scale); empty builds the pixel-space UNet below"""
+    image_size: int = 96
+    """side of the images it imagines, in pixels (equal to env.image_size)"""
+    block_out_channels: list[int] = field(default_factory=lambda: [32, 64, 64])
+    """UNet channels per resolution level (each level halves the resolution)"""
+    layers_per_block: int = 1
+    """ResNet layers per UNet block"""
+    num_train_timesteps: int = 1000
+    """diffusion steps of the DDPM training noise schedule"""
+    num_inference_steps: int = 10
+    """DDIM denoising steps per imagined image"""
+    prediction_type: str = "epsilon"
+    """what the UNet predicts: epsilon (the DDPM noise objective), v_prediction or sample"""
+    cond_dropout: float = 0.1
+    """probability that training replaces the action by the null action (enables guidance)"""
+    guidance_scale: float = 1.5
+    """classifier-free guidance on the action; 1 turns it off (one UNet pass per step instead of two)"""
+    image_guidance_scale: float = 1.5
+    """InstructPix2Pix only: guidance on the current image"""
+    lr: float = 2e-4
+    """AdamW learning rate"""
+    dtype: str = "float32"
+    """parameter dtype: float32, bfloat16 or float16 (half precision for GPUs)"""
+
+
+@dataclass
+class Config:
+    """The resolved configuration of one run: a section per component."""
+
+    scale: str = "default"
+    """the preset this configuration was built from: smoke, default or paper"""
+    seed: int = 0
+    """seed of every random generator the run creates"""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    vlm: VLMConfig = field(default_factory=VLMConfig)
+    critic: CriticConfig = field(default_factory=CriticConfig)
+    trigger: TriggerConfig = field(default_factory=TriggerConfig)
+    dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+
+# Scale presets: overrides of the defaults above, as "section.field" -> value.
+PRESETS: dict[str, dict[str, Any]] = {
+    "smoke": {
+        "env.image_size": 64,
+        # Models: the smallest that still exercise every code path, seconds to train.
+        "vlm.image_size": 64, "vlm.patch_size": 16,
+        "vlm.vision_layers": 2, "vlm.vision_width": 32, "vlm.vision_heads": 2,
+        "vlm.text_layers": 2, "vlm.text_width": 64, "vlm.text_heads": 2,
+        "critic.image_size": 64, "critic.hidden_sizes": [8, 8, 16, 16], "critic.embedding_size": 8,
+        "trigger.in_features": 64,
+        "dynamics.image_size": 64, "dynamics.block_out_channels": [16, 32, 32], "dynamics.num_inference_steps": 4,
+    },
+    "default": {},
+    "paper": {
+        "env.image_size": 128,
+        # The paper's models, loaded from local checkpoint directories (no hub access).
+        "vlm.pretrained_dir": "checkpoints/llava-1.5-13b-hf", "vlm.image_size": 128,
+        "vlm.prompt_format": "USER: {prompt} ASSISTANT:", "vlm.dtype": "bfloat16",
+        "critic.image_size": 128, "critic.hidden_sizes": [64, 128, 256, 512], "critic.embedding_size": 64,
+        "trigger.in_features": 5120,
+        "dynamics.pretrained_dir": "checkpoints/instruct-pix2pix", "dynamics.image_size": 128,
+        "dynamics.num_inference_steps": 20, "dynamics.guidance_scale": 7.5, "dynamics.dtype": "float16",
+    },
+}
+
+
+def load_config(scale: str = "default", **overrides: Any) -> Config:
+    """The configuration of `scale` with `overrides` applied.
+
+    >>> load_config("smoke", env__failure_rate=0.1).env.failure_rate
+    0.1
+    """
+    if scale not in PRESETS:
+        raise ValueError(f"unknown scale {scale!r}; allowed: {', '.join(PRESETS)}")
+    config = Config(scale=scale)
+    for key, value in {**PRESETS[scale], **overrides}.items():
+        _set(config, key.replace("__", "."), value)
+    validate(config)
+    return config
+
+
+def config_from_dict(data: dict[str, Any]) -> Config:
+    """Rebuild a `Config` saved with `Config.to_dict` (checks every key)."""
+    config = Config(scale=data.get("scale", "default"))
+    for key, value in data.items():
+        if isinstance(value, dict):
+            for name, item in value.items():
+                _set(config, f"{key}.{name}", item)
+        else:
+            _set(config, key, value)
+    validate(config)
+    return config
+
+
+def _set(config: Config, key: str, value: Any) -> None:
+    """Set `section.field` (or a top-level field) on `config`, naming what is allowed."""
+    *section_path, name = key.split(".")
+    if len(section_path) > 1:
+        raise ValueError(f"config key {key!r} is nested too deeply; use section.field")
+    target: Any = config
+    if section_path:
+        if section_path[0] not in _sections():
+            raise ValueError(f"unknown config section {section_path[0]!r}; allowed: {', '.join(_sections())}")
+        target = getattr(config, section_path[0])
+    allowed = [f.name for f in dataclasses.fields(target)]
+    if name not in allowed or (not section_path and name in _sections()):
+        where = f"section {section_path[0]!r}" if section_path else "the top level"
+        raise ValueError(f"unknown config field {name!r} in {where}; allowed: {', '.join(allowed)}")
+    setattr(target, name, value)
+
+
+def _sections() -> list[str]:
+    return [f.name for f in dataclasses.fields(Config) if f.name not in ("scale", "seed")]
+
+
+def validate(config: Config) -> None:
+    """Reject values no component could run with, naming the value and the allowed range."""
+    env = config.env
+    if env.level not in LEVELS:
+        raise ValueError(f"env.level={env.level!r}; allowed: {', '.join(LEVELS)}")
+    if not 16 <= env.image_size <= 128:
+        raise ValueError(f"env.image_size={env.image_size}; allowed: 16 to 128 pixels")
+    if not 0.0 <= env.failure_rate < 1.0:
+        raise ValueError(f"env.failure_rate={env.failure_rate}; allowed: 0 <= failure_rate < 1")
+    if env.max_steps < 1:
+        raise ValueError(f"env.max_steps={env.max_steps}; allowed: a positive number of steps")
+    _validate_models(config)
+
+
+DTYPES = ("float32", "bfloat16", "float16")
+PREDICTION_TYPES = ("epsilon", "v_prediction", "sample")
+
+
+def _validate_models(config: Config) -> None:
+    """The model sections: sizes that fit together and with the env's images."""
+    vlm, critic, trigger, dynamics = config.vlm, config.critic, config.trigger, config.dynamics
+    size = config.env.image_size
+    for name, section in (("vlm", vlm), ("critic", critic), ("dynamics", dynamics)):
+        if section.image_size != size and not getattr(section, "pretrained_dir", ""):
+            raise ValueError(f"{name}.image_size={section.image_size}; allowed: env.image_size={size} (set both)")
+        if getattr(section, "dtype", "float32") not in DTYPES:
+            raise ValueError(f"{name}.dtype={section.dtype!r}; allowed: {', '.join(DTYPES)}")
+    if vlm.image_size % vlm.patch_size and not vlm.pretrained_dir:
+        raise ValueError(f"vlm.patch_size={vlm.patch_size}; allowed: a divisor of vlm.image_size={vlm.image_size}")
+    for part in ("vision", "text"):
+        width, heads = getattr(vlm, f"{part}_width"), getattr(vlm, f"{part}_heads")
+        if heads < 1 or width % heads:
+            raise ValueError(f"vlm.{part}_heads={heads}; allowed: a divisor of vlm.{part}_width={width}")
+    if "{prompt}" not in vlm.prompt_format:
+        raise ValueError(f"vlm.prompt_format={vlm.prompt_format!r}; allowed: a string containing {{prompt}}")
+    if vlm.num_candidates < 1 or vlm.history_len < 0:
+        raise ValueError(f"vlm.num_candidates={vlm.num_candidates}, vlm.history_len={vlm.history_len}; "
+                         "allowed: num_candidates >= 1, history_len >= 0")
+    if trigger.in_features != vlm.text_width and not vlm.pretrained_dir:
+        raise ValueError(f"trigger.in_features={trigger.in_features}; allowed: vlm.text_width={vlm.text_width}")
+    if trigger.positive_weight <= 0 or not 0 < trigger.threshold < 1:
+        raise ValueError(f"trigger.positive_weight={trigger.positive_weight}, trigger.threshold={trigger.threshold}; "
+                         "allowed: positive_weight > 0, 0 < threshold < 1")
+    if len(critic.depths) != len(critic.hidden_sizes):
+        raise ValueError(f"critic.depths={critic.depths} and critic.hidden_sizes={critic.hidden_sizes}: "
+                         "allowed: one width per stage")
+    if dynamics.image_size % 2 ** (len(dynamics.block_out_channels) - 1):
+        raise ValueError(f"dynamics.image_size={dynamics.image_size}; allowed: divisible by "
+                         f"2^(levels-1)={2 ** (len(dynamics.block_out_channels) - 1)}")
+    if dynamics.prediction_type not in PREDICTION_TYPES:
+        raise ValueError(f"dynamics.prediction_type={dynamics.prediction_type!r}; allowed: {', '.join(PREDICTION_TYPES)}")
+    if not 0 <= dynamics.cond_dropout < 1 or dynamics.guidance_scale < 1 or dynamics.num_inference_steps < 1:
+        raise ValueError(f"dynamics.cond_dropout={dynamics.cond_dropout}, guidance_scale={dynamics.guidance_scale}, "
+                         f"num_inference_steps={dynamics.num_inference_steps}; allowed: 0 <= cond_dropout < 1, "
+                         "guidance_scale >= 1, num_inference_steps >= 1")

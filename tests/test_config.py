@@ -1,0 +1,29 @@
+import pytest
+
+from vgmr.config import PRESETS, config_from_dict, load_config
+
+
+@pytest.mark.parametrize("scale", list(PRESETS))
+def test_every_preset_resolves_and_round_trips(scale):
+    config = load_config(scale)
+    assert config.scale == scale
+    assert config_from_dict(config.to_dict()) == config
+
+
+def test_overrides_by_keyword_and_by_dotted_key():
+    assert load_config("smoke", env__failure_rate=0.25).env.failure_rate == 0.25
+    assert load_config("smoke", **{"env.max_steps": 7}).env.max_steps == 7
+
+
+def test_unknown_scale_section_or_field_lists_the_allowed_ones():
+    with pytest.raises(ValueError, match="allowed: smoke, default, paper"):
+        load_config("huge")
+    with pytest.raises(ValueError, match="unknown config section 'envv'"):
+        load_config("smoke", envv__image_size=3)
+    with pytest.raises(ValueError, match="unknown config field 'size'.*allowed: level, image_size"):
+        load_config("smoke", env__size=3)
+
+
+def test_invalid_values_name_the_value_and_the_range():
+    with pytest.raises(ValueError, match="env.image_size=1000; allowed: 16 to 128"):
+        load_config("default", env__image_size=1000)
