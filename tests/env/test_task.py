@@ -101,3 +101,9 @@ def test_unknown_level_lists_the_allowed_ones():
 
 def test_colours_are_from_the_palette():
     assert all(set(generate_task(s).colors) <= set(COLORS) for s in range(50))
+
+
+@pytest.mark.parametrize("seed, config", [(-1, 0), (0, -2), ("3", 0)])
+def test_bad_seed_or_config_is_a_clear_error(seed, config):
+    with pytest.raises(ValueError, match="non-negative integer"):
+        generate_task(seed, config=config)

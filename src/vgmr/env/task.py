@@ -120,6 +120,8 @@ def generate_task(seed: int, level: str = "hard", config: int = 0) -> Task:
     """
     if level not in LEVEL_SIZES:
         raise ValueError(f"unknown level {level!r}; allowed: {', '.join(LEVEL_SIZES)}")
+    if not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed={seed!r}; allowed: a non-negative integer")
     if not isinstance(config, (int, np.integer)) or config < 0:
         raise ValueError(f"config={config!r}; allowed: a non-negative integer")
     level_id = tuple(LEVEL_SIZES).index(level)
