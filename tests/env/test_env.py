@@ -41,7 +41,8 @@ def test_expert_episode_terminates_with_reward_on_success(env):
         if terminated:
             break
     assert terminated and reward == 1.0 and info["success"] and env.is_success()
-    assert np.array_equal(obs["image"], obs["goal_image"])
+    assert all(p == "inserted" for _, p in env.get_state().placements)
+    assert np.array_equal(obs["image"], env.render_state(env.get_state()))
 
 
 def rollout(task, seed, actions, failure_rate):

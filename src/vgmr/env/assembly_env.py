@@ -18,7 +18,9 @@ from vgmr.env.task import Task
 class AssemblyEnv(gym.Env):
     """Assemble `task`'s board from images; actions are text such as "pick up red".
 
-    Observations: {"image", "goal_image"}, uint8 (H, W, 3). Reward 1 on the step
+    Observations: {"image", "goal_image"}, uint8 (H, W, 3): the image shows the
+    whole scene (board, table, hand), the goal image the assembled board close
+    up. Reward 1 on the step
     that completes the board, which also terminates; `max_steps` truncates.
     `reset(seed)` seeds only the failure draws: the task fixes the start.
 
@@ -54,7 +56,7 @@ class AssemblyEnv(gym.Env):
         self.expert = Expert(task)
         self._scene = Scene(task, self.image_size)
         self._goal_state = State(tuple((c, "inserted") for c in task.colors))
-        self._goal_image = self._scene.render(self._goal_state)
+        self._goal_image = self._scene.render(self._goal_state, camera="board")
         self._state = State.initial(task)
         self._image = self._scene.render(self._state)
         self._steps = 0

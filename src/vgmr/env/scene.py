@@ -34,8 +34,13 @@ SLOT_ROWS = (-0.1, -0.157, -0.214, -0.271)
 """table places, two columns of four in front of the board; pieces lie along x there"""
 HAND = (0.235, 0.10, 0.10)
 """centre of the piece in hand, right of the board, held along y"""
-CAMERA_TARGET = np.array([0.0, -0.015, 0.0])
-CAMERA_POS = np.array([0.0, -0.15, 0.95])
+CAMERAS = {
+    # name: (position, target, vertical field of view in degrees)
+    "scene": ((0.0, -0.15, 0.95), (0.0, -0.015, 0.0), 37),
+    # The goal image shows only the board, twice as large, so that the stacking
+    # order where beams cross (what choosing the next piece needs) stays legible.
+    "board": ((0.0, BOARD_Y - 0.06, 0.62), (0.0, BOARD_Y + 0.01, BOARD_TOP), 36),
+}
 _YAW_90 = np.array([np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)])
 _ROLL_90 = np.array([np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0])
 _PITCH_90 = np.array([np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0])
@@ -77,12 +82,18 @@ def _slot(piece: Piece) -> str:
     return f'<geom type="box" size="{size}" pos="{pos}" rgba="0.06 0.06 0.07 1"/>'
 
 
-def scene_xml(task: Task) -> str:
-    """MJCF of the task's scene (pieces start at the origin; `Scene.pose` moves them)."""
-    forward = CAMERA_TARGET - CAMERA_POS
-    z_axis = -forward / np.linalg.norm(forward)
+def _camera(name: str, position, target, fovy: float) -> str:
+    """A camera at `position` looking at `target`, image x along world x."""
+    forward = np.subtract(target, position)
+    z_axis = -forward / np.linalg.norm(forward)  # MuJoCo cameras look along their -z
     y_axis = np.cross(z_axis, [1.0, 0.0, 0.0])
     xyaxes = " ".join(f"{v:.5f}" for v in [1.0, 0.0, 0.0, *y_axis])
+    return f'<camera name="{name}" pos="{" ".join(map(str, position))}" xyaxes="{xyaxes}" fovy="{fovy}"/>'
+
+
+def scene_xml(task: Task) -> str:
+    """MJCF of the task's scene (pieces start at the origin; `Scene.pose` moves them)."""
+    cameras = "".join(_camera(name, *view) for name, view in CAMERAS.items())
     hx, hy, hz = HAND
     bodies = "".join(f'<body name="{p.color}">{_geoms(p)}</body>' for p in task.pieces)
     return f"""
@@ -100,7 +111,7 @@ def scene_xml(task: Task) -> str:
     <geom type="box" size="0.033 0.012 0.006" pos="{hx} {hy} {hz + 0.05}" rgba="0.12 0.12 0.12 1"/>
     <geom type="box" size="0.004 0.012 0.03" pos="{hx - 0.03} {hy} {hz + 0.02}" rgba="0.12 0.12 0.12 1"/>
     <geom type="box" size="0.004 0.012 0.03" pos="{hx + 0.03} {hy} {hz + 0.02}" rgba="0.12 0.12 0.12 1"/>
-    <camera name="main" pos="{' '.join(map(str, CAMERA_POS))}" xyaxes="{xyaxes}" fovy="37"/>
+    {cameras}
     {bodies}
   </worldbody>
 </mujoco>"""
@@ -148,8 +159,8 @@ class Scene:
         self.renderer = mujoco.Renderer(self.model, image_size, image_size)
         self._body = {p.color: self.model.body(p.color).id for p in task.pieces}
 
-    def render(self, state: State) -> np.ndarray:
-        """RGB image (H, W, 3) uint8 of `state`."""
+    def render(self, state: State, camera: str = "scene") -> np.ndarray:
+        """RGB image (H, W, 3) uint8 of `state` seen from `camera` ("scene" or "board")."""
         for piece in self.task.pieces:
             pos, quat = piece_pose(self.task, piece, state)
             body = self._body[piece.color]
@@ -157,7 +168,7 @@ class Scene:
             self.model.body_quat[body] = quat
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_camlight(self.model, self.data)  # the camera pose lives in data too
-        self.renderer.update_scene(self.data, camera="main")
+        self.renderer.update_scene(self.data, camera=camera)
         return self.renderer.render().copy()
 
     def close(self) -> None:
