@@ -44,7 +44,7 @@ class VLMConfig:
     """side of the images the vision tower sees, in pixels (equal to env.image_size)"""
     patch_size: int = 12
     """side of a vision patch in pixels; (image_size / patch_size)^2 image tokens per image"""
-    vision_layers: int = 4
+    vision_layers: int = 3
     """transformer layers of the CLIP vision tower"""
     vision_width: int = 192
     """hidden size of the vision tower (MLP 4x wider)"""
@@ -129,6 +129,56 @@ class DynamicsConfig:
 
 
 @dataclass
+class DataConfig:
+    """Expert demonstrations and post-training rollouts (`vgmr.data`), on the train seeds."""
+
+    n_train_tasks: int = 200
+    """tasks with expert demonstrations: the first ones of seeds/train.txt (paper: 1,000)"""
+    n_configs: int = 5
+    """initial configurations per demonstration task, 0 .. n_configs-1 (paper: 5)"""
+    demo_failure_rate: float = 0.0
+    """epsilon while the expert demonstrates; 0 keeps the demonstrations clean"""
+    branch_rate: float = 0.25
+    """per demo step, probability of one extra non-executed transition (a non-expert or invalid action) for the dynamics data"""
+    branch_failure_rate: float = 0.1
+    """probability that a valid branch action fails, so the dynamics data shows failures"""
+    history_len: int = 8
+    """executed actions stored with each row (at least vlm.history_len, which the prompt shows)"""
+    horizon: int = 5
+    """H: steps of the executed plan a_{t:t+H-1} and of Δd^(H) = d(s_t) - d(s_{t+H}) (paper: 5)"""
+    p_learner: float = 0.5
+    """p of Algorithm 1: probability of executing the learner's action rather than the expert's (not given in the paper)"""
+    n_rollout_tasks: int = 200
+    """post-training tasks (the first train seeds) the policy is rolled out on (paper: 1,000)"""
+    n_rollout_configs: int = 1
+    """initial configurations per rollout task (paper: one trajectory per task, 1k in all)"""
+    shard_size: int = 20
+    """tasks per parquet shard: an interrupted collection loses at most one shard"""
+
+
+@dataclass
+class TrainConfig:
+    """One training stage (`vgmr.training.loop.fit`): optimisation, early stopping, budget."""
+
+    batch_size: int = 64
+    """examples per optimiser step (the paper: 64 for the critic and the trigger)"""
+    lr: float = 3e-4
+    """AdamW learning rate"""
+    weight_decay: float = 0.01
+    """AdamW weight decay"""
+    max_epochs: int = 100
+    """upper bound on passes over the training split (the paper: at most 100)"""
+    patience: int = 5
+    """stop after this many epochs without a better validation loss"""
+    val_fraction: float = 0.1
+    """share of examples held out for validation (the paper: a 9:1 split)"""
+    max_minutes: float = 0.0
+    """wall-clock budget of the stage; it stops after the epoch that exceeds it (0: none)"""
+    checkpoint_every: int = 0
+    """optimiser steps between mid-epoch checkpoints (0: at epoch ends only)"""
+
+
+@dataclass
 class Config:
     """The resolved configuration of one run: a section per component."""
 
@@ -141,6 +191,11 @@ class Config:
     critic: CriticConfig = field(default_factory=CriticConfig)
     trigger: TriggerConfig = field(default_factory=TriggerConfig)
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    train_policy: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, max_epochs=20, patience=3))
+    train_critic: TrainConfig = field(default_factory=TrainConfig)
+    train_trigger: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3))
+    train_dynamics: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, max_epochs=30))
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -160,11 +215,14 @@ PRESETS: dict[str, dict[str, Any]] = {
         "critic.image_size": 64, "critic.hidden_sizes": [8, 8, 16, 16], "critic.embedding_size": 8,
         "trigger.in_features": 64,
         "dynamics.image_size": 64, "dynamics.block_out_channels": [16, 32, 32], "dynamics.num_inference_steps": 4,
+        # Data: a few tasks, seconds to collect; two shards each, so resuming is exercised.
+        "data.n_train_tasks": 4, "data.n_configs": 2, "data.n_rollout_tasks": 4, "data.shard_size": 2,
     },
     "default": {},
     "paper": {
         "env.image_size": 128,
         # The paper's models, loaded from local checkpoint directories (no hub access).
+        "data.n_train_tasks": 1000, "data.n_rollout_tasks": 1000, "data.shard_size": 50,
         "vlm.pretrained_dir": "checkpoints/llava-1.5-13b-hf", "vlm.image_size": 128,
         "vlm.prompt_format": "USER: {prompt} ASSISTANT:", "vlm.dtype": "bfloat16",
         "critic.image_size": 128, "critic.hidden_sizes": [64, 128, 256, 512], "critic.embedding_size": 64,
@@ -236,6 +294,7 @@ def validate(config: Config) -> None:
     if env.max_steps < 1:
         raise ValueError(f"env.max_steps={env.max_steps}; allowed: a positive number of steps")
     _validate_models(config)
+    _validate_data(config)
 
 
 DTYPES = ("float32", "bfloat16", "float16")
@@ -279,3 +338,19 @@ def _validate_models(config: Config) -> None:
         raise ValueError(f"dynamics.cond_dropout={dynamics.cond_dropout}, guidance_scale={dynamics.guidance_scale}, "
                          f"num_inference_steps={dynamics.num_inference_steps}; allowed: 0 <= cond_dropout < 1, "
                          "guidance_scale >= 1, num_inference_steps >= 1")
+
+
+def _validate_data(config: Config) -> None:
+    """The data section: counts, probabilities, and a history long enough for the prompts."""
+    data = config.data
+    for name in ("n_train_tasks", "n_configs", "n_rollout_tasks", "n_rollout_configs", "horizon", "shard_size"):
+        if getattr(data, name) < 1:
+            raise ValueError(f"data.{name}={getattr(data, name)}; allowed: >= 1")
+    for name in ("branch_rate", "p_learner"):
+        if not 0.0 <= getattr(data, name) <= 1.0:
+            raise ValueError(f"data.{name}={getattr(data, name)}; allowed: 0 <= {name} <= 1")
+    for name in ("demo_failure_rate", "branch_failure_rate"):
+        if not 0.0 <= getattr(data, name) < 1.0:
+            raise ValueError(f"data.{name}={getattr(data, name)}; allowed: 0 <= {name} < 1")
+    if data.history_len < config.vlm.history_len:
+        raise ValueError(f"data.history_len={data.history_len}; allowed: >= vlm.history_len={config.vlm.history_len}")

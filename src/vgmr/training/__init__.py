@@ -1,0 +1,1 @@
+"""Training: the generic resumable loop (`loop.fit`) and the paper's stages."""

@@ -1,0 +1,219 @@
+"""`fit`: one resumable, early-stopped training stage through `accelerate`.
+
+The same code runs on the CPU under plain `python` and on many GPUs under
+`accelerate launch`. A stage directory holds:
+
+    state/          accelerate checkpoint (model, optimiser, RNG) + progress.json
+    best/           the model with the lowest validation loss (`save_pretrained`)
+    metrics.csv     one row per epoch
+    done.json       written last: the stage is up to date for this fingerprint
+
+An interrupted stage resumes from `state/` (at most one epoch, or
+`checkpoint_every` steps, is lost); a finished one with the same fingerprint is
+skipped.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from accelerate import Accelerator
+from torch.utils.data import DataLoader, Dataset, Subset
+from tqdm.auto import tqdm
+
+from vgmr.config import TrainConfig
+from vgmr.provenance import run_info, write_json_atomic
+
+
+@dataclass
+class FitResult:
+    best_val_loss: float
+    epochs: int
+    stopped: str
+    """why training ended: "patience", "max_epochs", "budget", or "up to date" """
+
+
+def split_indices(n: int, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
+    """A seeded random split of range(n) into (train, validation), validation non-empty."""
+    if n < 2:
+        raise ValueError(f"need at least 2 examples to split into train and validation, got {n}")
+    order = torch.randperm(n, generator=torch.Generator().manual_seed(seed)).tolist()
+    n_val = min(n - 1, max(1, round(n * val_fraction)))
+    return sorted(order[n_val:]), sorted(order[:n_val])
+
+
+def fit(
+    model: torch.nn.Module,
+    dataset: Dataset,
+    config: TrainConfig,
+    out_dir: str | Path,
+    collate_fn: Callable[[list], Any],
+    fingerprint: str,
+    seed: int = 0,
+    run_config: Any = None,
+) -> FitResult:
+    """Train `model` (which has `loss(batch) -> scalar` and `save_pretrained(dir)`) on `dataset`.
+
+    `fingerprint` names the data and settings; a stage finished with the same one
+    is skipped, a different one starts afresh. On return `model` holds the best
+    weights seen on validation.
+    """
+    out = Path(out_dir)
+    done = out / "done.json"
+    if done.exists() and json.loads(done.read_text()).get("fingerprint") == fingerprint:
+        _load_best(model, out)
+        summary = json.loads(done.read_text())["result"]
+        return FitResult(summary["best_val_loss"], summary["epochs"], "up to date")
+    _recover_interrupted_swaps(out)
+    progress = _read_progress(out, fingerprint)
+    if progress is None:  # nothing to resume: start clean
+        shutil.rmtree(out, ignore_errors=True)
+        progress = {"fingerprint": fingerprint, "epoch": 0, "step": 0, "best": math.inf, "bad_epochs": 0,
+                    "seconds": 0.0, "history": []}
+    out.mkdir(parents=True, exist_ok=True)
+
+    accelerator = Accelerator()
+    train_idx, val_idx = split_indices(len(dataset), config.val_fraction, seed)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    model, optimizer = accelerator.prepare(model, optimizer)
+    if (out / "state").exists():
+        accelerator.load_state(str(out / "state"))
+    val_loader = accelerator.prepare(DataLoader(Subset(dataset, val_idx), config.batch_size, collate_fn=collate_fn))
+
+    stopped, start = "max_epochs", time.perf_counter() - progress["seconds"]
+    while progress["epoch"] < config.max_epochs:
+        epoch = progress["epoch"]
+        train_loss = _train_epoch(accelerator, model, optimizer, dataset, train_idx, config, collate_fn, seed, out, progress, start)
+        val_loss = evaluate_loss(model, val_loader)
+        improved = val_loss < progress["best"]
+        if improved:
+            progress["best"] = val_loss
+            _save_model_atomic(accelerator.unwrap_model(model), out / "best")
+        progress.update(epoch=epoch + 1, step=0, bad_epochs=0 if improved else progress["bad_epochs"] + 1,
+                        seconds=time.perf_counter() - start)
+        progress["history"].append({"epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss,
+                                    "best_val_loss": progress["best"], "seconds": round(progress["seconds"], 1)})
+        _save_state(accelerator, out, progress)
+        _write_metrics(out / "metrics.csv", progress["history"])
+        if progress["bad_epochs"] >= config.patience:
+            stopped = "patience"
+            break
+        if config.max_minutes and progress["seconds"] > 60 * config.max_minutes:
+            stopped = "budget"
+            break
+    _load_best(accelerator.unwrap_model(model), out)
+    result = FitResult(progress["best"], progress["epoch"], stopped)
+    write_json_atomic(done, run_info(run_config or {}, fingerprint=fingerprint, train=asdict(config), result=asdict(result),
+                                     n_train=len(train_idx), n_val=len(val_idx)))
+    return result
+
+
+def _train_epoch(accelerator, model, optimizer, dataset, train_idx, config, collate_fn, seed, out, progress, start) -> float:
+    """One pass over the training split, resuming mid-epoch at `progress["step"]`."""
+    # The shuffle depends on (seed, epoch) only, so a resumed epoch replays the same order.
+    order = torch.Generator().manual_seed(seed * 100_003 + progress["epoch"])
+    loader = accelerator.prepare(DataLoader(Subset(dataset, train_idx), config.batch_size, shuffle=True,
+                                            generator=order, collate_fn=collate_fn, drop_last=len(train_idx) > config.batch_size))
+    skipped = progress["step"]
+    batches = accelerator.skip_first_batches(loader, skipped) if skipped else loader
+    model.train()
+    total, count = 0.0, 0
+    bar = tqdm(batches, desc=f"{out.name} epoch {progress['epoch'] + 1}", total=len(loader), initial=skipped,
+               disable=not accelerator.is_local_main_process, leave=False)
+    for batch in bar:
+        loss = model.loss(batch)
+        accelerator.backward(loss)
+        optimizer.step()
+        optimizer.zero_grad()
+        total, count = total + loss.item(), count + 1
+        progress["step"] += 1
+        bar.set_postfix(loss=f"{total / count:.4f}")
+        if config.checkpoint_every and progress["step"] % config.checkpoint_every == 0:
+            progress["seconds"] = time.perf_counter() - start
+            _save_state(accelerator, out, progress)
+    return total / max(count, 1)
+
+
+@torch.no_grad()
+def evaluate_loss(model: torch.nn.Module, loader) -> float:
+    """Mean per-example loss of `model` over `loader`."""
+    model.eval()
+    total, count = 0.0, 0
+    for batch in loader:
+        size = _batch_size(batch)
+        total, count = total + model.loss(batch).item() * size, count + size
+    model.train()
+    return total / max(count, 1)
+
+
+def _batch_size(batch) -> int:
+    first = next(iter(batch.values())) if isinstance(batch, dict) else batch[0]
+    return len(first)
+
+
+def _read_progress(out: Path, fingerprint: str) -> dict | None:
+    path = out / "state" / "progress.json"
+    if not path.exists():
+        return None
+    progress = json.loads(path.read_text())
+    return progress if progress.get("fingerprint") == fingerprint else None
+
+
+def _save_state(accelerator: Accelerator, out: Path, progress: dict) -> None:
+    """Checkpoint to state.tmp, then swap it in, so a crash never leaves half a checkpoint."""
+    if not accelerator.is_main_process:
+        return
+    tmp = out / "state.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    accelerator.save_state(str(tmp))
+    write_json_atomic(tmp / "progress.json", progress)
+    _swap_in(tmp, out / "state")
+
+
+def _save_model_atomic(model, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    model.save_pretrained(tmp)
+    _swap_in(tmp, path)
+
+
+def _swap_in(tmp: Path, path: Path) -> None:
+    old = path.with_name(path.name + ".old")
+    shutil.rmtree(old, ignore_errors=True)
+    if path.exists():
+        path.rename(old)
+    tmp.rename(path)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _load_best(model, out: Path) -> None:
+    """Copy the best checkpoint's weights into `model` (same class, same config)."""
+    best = type(model).from_pretrained(out / "best")
+    model.load_state_dict(best.state_dict())
+
+
+def _write_metrics(path: Path, history: list[dict]) -> None:
+    """metrics.csv from the checkpointed history, so that a resumed stage never repeats a row."""
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(history[0]))
+        writer.writeheader()
+        writer.writerows(history)
+    tmp.replace(path)
+
+
+def _recover_interrupted_swaps(out: Path) -> None:
+    """Undo a `_swap_in` cut between its two renames."""
+    for name in ("state", "best"):
+        old = out / f"{name}.old"
+        if old.exists() and not (out / name).exists():
+            old.rename(out / name)

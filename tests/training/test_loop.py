@@ -1,0 +1,90 @@
+import csv
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+
+from vgmr.config import TrainConfig
+from vgmr.training.loop import fit, split_indices
+
+
+class Regressor(torch.nn.Module):
+    """y = w x + b, the smallest model with the interface `fit` needs."""
+
+    def __init__(self):
+        super().__init__()
+        self.linear = torch.nn.Linear(3, 1)
+
+    def loss(self, batch):
+        return torch.nn.functional.mse_loss(self.linear(batch["x"]).squeeze(-1), batch["y"])
+
+    def save_pretrained(self, path):
+        Path(path).mkdir(parents=True, exist_ok=True)
+        save_file(self.state_dict(), str(Path(path) / "model.safetensors"))
+
+    @classmethod
+    def from_pretrained(cls, path):
+        model = cls()
+        model.load_state_dict(load_file(str(Path(path) / "model.safetensors")))
+        return model
+
+
+def make_data(n=96):
+    x = torch.randn(n, 3, generator=torch.Generator().manual_seed(0))
+    y = x @ torch.tensor([1.0, -2.0, 0.5]) + 0.3
+    return [{"x": x[i], "y": y[i]} for i in range(n)]
+
+
+def collate(rows):
+    return {k: torch.stack([r[k] for r in rows]) for k in rows[0]}
+
+
+CONFIG = TrainConfig(batch_size=16, lr=0.2, max_epochs=6, patience=100, checkpoint_every=2)
+
+
+def test_split_is_seeded_disjoint_and_nine_to_one():
+    train, val = split_indices(100, 0.1, seed=3)
+    assert len(val) == 10 and not set(train) & set(val) and split_indices(100, 0.1, seed=3) == (train, val)
+
+
+def test_fit_learns_writes_metrics_and_skips_when_up_to_date(tmp_path):
+    torch.manual_seed(0)
+    model = Regressor()
+    result = fit(model, make_data(), CONFIG, tmp_path / "stage", collate, fingerprint="a")
+    rows = list(csv.DictReader((tmp_path / "stage" / "metrics.csv").open()))
+    assert len(rows) == 6 and float(rows[-1]["val_loss"]) < float(rows[0]["val_loss"]) / 10
+    done = json.loads((tmp_path / "stage" / "done.json").read_text())
+    assert done["git_revision"] and done["result"]["epochs"] == 6
+    again = fit(Regressor(), make_data(), CONFIG, tmp_path / "stage", collate, fingerprint="a")
+    assert again.stopped == "up to date" and again.best_val_loss == result.best_val_loss
+
+
+class Interrupt(Exception):
+    pass
+
+
+def test_an_interrupted_stage_resumes_to_the_same_weights(tmp_path):
+    torch.manual_seed(0)
+    reference = Regressor()
+    fit(reference, make_data(), CONFIG, tmp_path / "whole", collate, fingerprint="a")
+
+    calls = {"n": 0}
+
+    def flaky_collate(rows):
+        calls["n"] += 1
+        if calls["n"] == 13:  # mid-epoch, after a mid-epoch checkpoint
+            raise Interrupt
+        return collate(rows)
+
+    torch.manual_seed(0)
+    with pytest.raises(Interrupt):
+        fit(Regressor(), make_data(), CONFIG, tmp_path / "cut", flaky_collate, fingerprint="a")
+    resumed = Regressor()
+    result = fit(resumed, make_data(), CONFIG, tmp_path / "cut", collate, fingerprint="a")
+    assert result.epochs == 6
+    for a, b in zip(reference.state_dict().values(), resumed.state_dict().values()):
+        torch.testing.assert_close(a, b)
+    rows = list(csv.DictReader((tmp_path / "cut" / "metrics.csv").open()))
+    assert [int(r["epoch"]) for r in rows] == list(range(1, 7))
