@@ -17,18 +17,19 @@ class Regressor(torch.nn.Module):
         super().__init__()
         self.linear = torch.nn.Linear(3, 1)
 
-    def loss(self, batch):
+    def forward(self, batch):
         return torch.nn.functional.mse_loss(self.linear(batch["x"]).squeeze(-1), batch["y"])
 
-    def save_pretrained(self, path):
+    def save(self, path):
         Path(path).mkdir(parents=True, exist_ok=True)
         save_file(self.state_dict(), str(Path(path) / "model.safetensors"))
 
-    @classmethod
-    def from_pretrained(cls, path):
-        model = cls()
-        model.load_state_dict(load_file(str(Path(path) / "model.safetensors")))
-        return model
+    def load(self, path):
+        self.load_state_dict(load_file(str(Path(path) / "model.safetensors")))
+
+
+def train(model, out, collate_fn=None):
+    return fit(model, make_data(), CONFIG, out, collate_fn or collate, fingerprint="a", save=model.save, load=model.load)
 
 
 def make_data(n=96):
@@ -52,12 +53,12 @@ def test_split_is_seeded_disjoint_and_nine_to_one():
 def test_fit_learns_writes_metrics_and_skips_when_up_to_date(tmp_path):
     torch.manual_seed(0)
     model = Regressor()
-    result = fit(model, make_data(), CONFIG, tmp_path / "stage", collate, fingerprint="a")
+    result = train(model, tmp_path / "stage")
     rows = list(csv.DictReader((tmp_path / "stage" / "metrics.csv").open()))
     assert len(rows) == 6 and float(rows[-1]["val_loss"]) < float(rows[0]["val_loss"]) / 10
     done = json.loads((tmp_path / "stage" / "done.json").read_text())
     assert done["git_revision"] and done["result"]["epochs"] == 6
-    again = fit(Regressor(), make_data(), CONFIG, tmp_path / "stage", collate, fingerprint="a")
+    again = train(Regressor(), tmp_path / "stage")
     assert again.stopped == "up to date" and again.best_val_loss == result.best_val_loss
 
 
@@ -68,7 +69,7 @@ class Interrupt(Exception):
 def test_an_interrupted_stage_resumes_to_the_same_weights(tmp_path):
     torch.manual_seed(0)
     reference = Regressor()
-    fit(reference, make_data(), CONFIG, tmp_path / "whole", collate, fingerprint="a")
+    train(reference, tmp_path / "whole")
 
     calls = {"n": 0}
 
@@ -80,9 +81,9 @@ def test_an_interrupted_stage_resumes_to_the_same_weights(tmp_path):
 
     torch.manual_seed(0)
     with pytest.raises(Interrupt):
-        fit(Regressor(), make_data(), CONFIG, tmp_path / "cut", flaky_collate, fingerprint="a")
+        train(Regressor(), tmp_path / "cut", flaky_collate)
     resumed = Regressor()
-    result = fit(resumed, make_data(), CONFIG, tmp_path / "cut", collate, fingerprint="a")
+    result = train(resumed, tmp_path / "cut")
     assert result.epochs == 6
     for a, b in zip(reference.state_dict().values(), resumed.state_dict().values()):
         torch.testing.assert_close(a, b)

@@ -52,25 +52,30 @@ def split_indices(n: int, val_fraction: float, seed: int) -> tuple[list[int], li
 
 
 def fit(
-    model: torch.nn.Module,
+    objective: torch.nn.Module,
     dataset: Dataset,
     config: TrainConfig,
     out_dir: str | Path,
     collate_fn: Callable[[list], Any],
     fingerprint: str,
+    save: Callable[[Path], None],
+    load: Callable[[Path], None],
     seed: int = 0,
     run_config: Any = None,
 ) -> FitResult:
-    """Train `model` (which has `loss(batch) -> scalar` and `save_pretrained(dir)`) on `dataset`.
+    """Minimise `objective(batch)` (a module whose forward returns the scalar loss) over `dataset`.
 
+    The objective wraps the model being trained, so that `accelerate`'s
+    distributed wrapper sees every forward pass. `save(dir)` writes the model's
+    checkpoint (`save_pretrained`) and `load(dir)` reads one back into it.
     `fingerprint` names the data and settings; a stage finished with the same one
-    is skipped, a different one starts afresh. On return `model` holds the best
-    weights seen on validation.
+    is skipped, a different one starts afresh. On return the model holds the
+    best weights seen on validation.
     """
     out = Path(out_dir)
     done = out / "done.json"
     if done.exists() and json.loads(done.read_text()).get("fingerprint") == fingerprint:
-        _load_best(model, out)
+        load(out / "best")
         summary = json.loads(done.read_text())["result"]
         return FitResult(summary["best_val_loss"], summary["epochs"], "up to date")
     _recover_interrupted_swaps(out)
@@ -83,8 +88,8 @@ def fit(
 
     accelerator = Accelerator()
     train_idx, val_idx = split_indices(len(dataset), config.val_fraction, seed)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    model, optimizer = accelerator.prepare(model, optimizer)
+    optimizer = torch.optim.AdamW(objective.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    model, optimizer = accelerator.prepare(objective, optimizer)
     if (out / "state").exists():
         accelerator.load_state(str(out / "state"))
     val_loader = accelerator.prepare(DataLoader(Subset(dataset, val_idx), config.batch_size, collate_fn=collate_fn))
@@ -97,7 +102,8 @@ def fit(
         improved = val_loss < progress["best"]
         if improved:
             progress["best"] = val_loss
-            _save_model_atomic(accelerator.unwrap_model(model), out / "best")
+            if accelerator.is_main_process:
+                _save_atomic(save, out / "best")
         progress.update(epoch=epoch + 1, step=0, bad_epochs=0 if improved else progress["bad_epochs"] + 1,
                         seconds=time.perf_counter() - start)
         progress["history"].append({"epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss,
@@ -110,7 +116,8 @@ def fit(
         if config.max_minutes and progress["seconds"] > 60 * config.max_minutes:
             stopped = "budget"
             break
-    _load_best(accelerator.unwrap_model(model), out)
+    accelerator.wait_for_everyone()
+    load(out / "best")
     result = FitResult(progress["best"], progress["epoch"], stopped)
     write_json_atomic(done, run_info(run_config or {}, fingerprint=fingerprint, train=asdict(config), result=asdict(result),
                                      n_train=len(train_idx), n_val=len(val_idx)))
@@ -130,7 +137,7 @@ def _train_epoch(accelerator, model, optimizer, dataset, train_idx, config, coll
     bar = tqdm(batches, desc=f"{out.name} epoch {progress['epoch'] + 1}", total=len(loader), initial=skipped,
                disable=not accelerator.is_local_main_process, leave=False)
     for batch in bar:
-        loss = model.loss(batch)
+        loss = model(batch)
         accelerator.backward(loss)
         optimizer.step()
         optimizer.zero_grad()
@@ -150,7 +157,7 @@ def evaluate_loss(model: torch.nn.Module, loader) -> float:
     total, count = 0.0, 0
     for batch in loader:
         size = _batch_size(batch)
-        total, count = total + model.loss(batch).item() * size, count + size
+        total, count = total + model(batch).item() * size, count + size
     model.train()
     return total / max(count, 1)
 
@@ -179,10 +186,10 @@ def _save_state(accelerator: Accelerator, out: Path, progress: dict) -> None:
     _swap_in(tmp, out / "state")
 
 
-def _save_model_atomic(model, path: Path) -> None:
+def _save_atomic(save: Callable[[Path], None], path: Path) -> None:
     tmp = path.with_name(path.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
-    model.save_pretrained(tmp)
+    save(tmp)
     _swap_in(tmp, path)
 
 
@@ -193,12 +200,6 @@ def _swap_in(tmp: Path, path: Path) -> None:
         path.rename(old)
     tmp.rename(path)
     shutil.rmtree(old, ignore_errors=True)
-
-
-def _load_best(model, out: Path) -> None:
-    """Copy the best checkpoint's weights into `model` (same class, same config)."""
-    best = type(model).from_pretrained(out / "best")
-    model.load_state_dict(best.state_dict())
 
 
 def _write_metrics(path: Path, history: list[dict]) -> None:
