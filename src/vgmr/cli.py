@@ -67,6 +67,58 @@ def gallery(args: argparse.Namespace) -> int:
     return 0
 
 
+def collect(args: argparse.Namespace) -> int:
+    """Collect the expert demonstrations (or, later, the policy rollouts) of `--scale`."""
+    from vgmr.config import load_config
+    from vgmr.data import collect_demos
+    from vgmr.seeds import load_seeds
+
+    try:
+        config = load_config(args.scale, **dict(_override(item) for item in args.set))
+    except ValueError as error:
+        raise SystemExit(f"vgmr collect: {error}") from None
+    data, env = config.data, config.env
+    root = Path(args.results) / config.scale
+    if args.what == "rollouts":
+        checkpoint = root / "checkpoints" / "pretrain"
+        if not checkpoint.is_dir():
+            raise SystemExit(f"vgmr collect --what rollouts: no pre-trained policy at {checkpoint}; "
+                             "pre-train the VLM on the demos first")
+        raise SystemExit(f"vgmr collect --what rollouts: found {checkpoint}, but loading a policy checkpoint for "
+                         "rollouts is not wired yet (it lands with the training stage)")
+    seeds = load_seeds("train")
+    if data.n_train_tasks > len(seeds):
+        raise SystemExit(f"data.n_train_tasks={data.n_train_tasks}; allowed: at most {len(seeds)}, "
+                         "the seeds in seeds/train.txt")
+    out = root / "data" / "demos"
+    manifest = collect_demos(
+        seeds[:data.n_train_tasks], data.n_configs, out, level=env.level, image_size=env.image_size,
+        history_len=data.history_len, horizon=data.horizon, shard_size=data.shard_size,
+        failure_rate=data.demo_failure_rate, branch_rate=data.branch_rate,
+        branch_failure_rate=data.branch_failure_rate, max_steps=env.max_steps, seed=config.seed,
+        max_shards=args.max_shards,
+    )
+    if manifest is None:
+        print(f"stopped after {args.max_shards} new shards; run the same command again to resume ({out})")
+        return 0
+    rows = ", ".join(f"{kind} {count}" for kind, count in manifest["rows"].items())
+    print(f"{out}: {data.n_train_tasks} tasks x {data.n_configs} configurations; rows: {rows}")
+    return 0
+
+
+def _override(item: str) -> tuple[str, object]:
+    """`section__field=value` (or section.field=value); the value as JSON when it parses, else text."""
+    import json
+
+    key, sep, value = item.partition("=")
+    if not sep:
+        raise SystemExit(f"--set {item!r}; allowed: section__field=value, e.g. data__n_train_tasks=20")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vgmr", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -83,6 +135,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--image-size", type=int, default=96)
     p.add_argument("--out", default="figures/env_samples.png")
     p.set_defaults(run=gallery)
+    p = commands.add_parser("collect", help="collect datasets under results/<scale>/data/ (resumes)")
+    p.add_argument("--scale", default="default", help="configuration preset: smoke, default or paper")
+    p.add_argument("--what", default="demos", choices=["demos", "rollouts"],
+                   help="expert demonstrations, or post-training rollouts of the pre-trained policy")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION__FIELD=VALUE",
+                   help="configuration override, repeatable (e.g. data__n_train_tasks=20)")
+    p.add_argument("--results", default="results", help="results root; data go to <results>/<scale>/data/")
+    p.add_argument("--max-shards", type=int, default=None, help="stop after this many new shards (resume later)")
+    p.set_defaults(run=collect)
     return parser
 
 

@@ -106,7 +106,7 @@ class DynamicsConfig:
     """local InstructPix2Pix pipeline directory (paper scale); empty builds the pixel-space UNet below"""
     image_size: int = 96
     """side of the images it imagines, in pixels (equal to env.image_size)"""
-    block_out_channels: list[int] = field(default_factory=lambda: [32, 64, 64])
+    block_out_channels: list[int] = field(default_factory=lambda: [16, 32, 64])
     """UNet channels per resolution level (each level halves the resolution)"""
     layers_per_block: int = 1
     """ResNet layers per UNet block"""
@@ -118,7 +118,7 @@ class DynamicsConfig:
     """what the UNet predicts: epsilon (the DDPM noise objective), v_prediction or sample"""
     cond_dropout: float = 0.1
     """probability that training replaces the action by the null action (enables guidance)"""
-    guidance_scale: float = 1.5
+    guidance_scale: float = 1.0
     """classifier-free guidance on the action; 1 turns it off (one UNet pass per step instead of two)"""
     image_guidance_scale: float = 1.5
     """InstructPix2Pix only: guidance on the current image"""
@@ -132,7 +132,7 @@ class DynamicsConfig:
 class DataConfig:
     """Expert demonstrations and post-training rollouts (`vgmr.data`), on the train seeds."""
 
-    n_train_tasks: int = 200
+    n_train_tasks: int = 400
     """tasks with expert demonstrations: the first ones of seeds/train.txt (paper: 1,000)"""
     n_configs: int = 5
     """initial configurations per demonstration task, 0 .. n_configs-1 (paper: 5)"""
@@ -214,7 +214,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "vlm.text_layers": 2, "vlm.text_width": 64, "vlm.text_heads": 2,
         "critic.image_size": 64, "critic.hidden_sizes": [8, 8, 16, 16], "critic.embedding_size": 8,
         "trigger.in_features": 64,
-        "dynamics.image_size": 64, "dynamics.block_out_channels": [16, 32, 32], "dynamics.num_inference_steps": 4,
+        "dynamics.image_size": 64, "dynamics.block_out_channels": [8, 16, 16], "dynamics.num_inference_steps": 4,
+        "dynamics.guidance_scale": 1.5,
         # Data: a few tasks, seconds to collect; two shards each, so resuming is exercised.
         "data.n_train_tasks": 4, "data.n_configs": 2, "data.n_rollout_tasks": 4, "data.shard_size": 2,
     },

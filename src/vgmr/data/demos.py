@@ -1,0 +1,115 @@
+"""Expert demonstrations on the train seeds, with the critic and dynamics data they give.
+
+One episode per (task seed, configuration): the expert acts until the board is assembled
+(or `max_steps`). Each episode yields
+
+- `demos`: one row per step (goal image, current image, history, expert action, state,
+  distance): the VLM's pre-training data;
+- `critic`: (I_t, I_{t+H'}, I_g, Δd) along the expert trajectory (Δd = H' without failures);
+- `dynamics`: every executed transition, plus random-action branches.
+
+Why branches: the planner's dynamics model imagines whatever the VLM proposes, which is
+often not the expert's action and sometimes invalid; expert transitions alone would never
+show it an invalid action (image unchanged) or a failure. So with probability
+`branch_rate` per step, one other action is applied to s_t by the rules, without being
+executed: half the time a valid non-expert action (the mistakes a trained policy makes),
+half the time any well-formed action of the task (mostly invalid ones). A valid branch
+fails with probability `branch_failure_rate` (a failed insert drops the piece lying). The
+demos themselves stay clean expert trajectories unless `failure_rate` > 0.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vgmr.data.io import encode_image
+from vgmr.data.shards import Rows, collect_shards
+from vgmr.data.trajectory import (
+    Trajectory, critic_rows, dynamics_rows, episode_rng, run_episode, step_rows, transition_row,
+)
+from vgmr.env import AssemblyEnv, all_actions, generate_task, parse_action
+from vgmr.env.rules import failed, transition
+
+DEMO_KINDS = ("demos", "critic", "dynamics")
+
+
+def collect_demos(
+    seeds: Sequence[int],
+    n_configs: int,
+    out_dir: str | Path,
+    level: str = "hard",
+    image_size: int = 96,
+    history_len: int = 8,
+    horizon: int = 5,
+    shard_size: int = 20,
+    failure_rate: float = 0.0,
+    branch_rate: float = 0.25,
+    branch_failure_rate: float = 0.1,
+    max_steps: int = 50,
+    seed: int = 0,
+    max_shards: int | None = None,
+) -> dict[str, Any] | None:
+    """Expert rollouts of `seeds` x configurations 0..n_configs-1 into `out_dir/<kind>/`.
+
+    Resumable (see `vgmr.data.shards`); returns the manifest, or None when `max_shards`
+    stopped it before the end. `seed` drives the failure draws and the branches.
+    """
+    if n_configs < 1 or shard_size < 1:
+        raise ValueError(f"n_configs={n_configs}, shard_size={shard_size}; allowed: both >= 1")
+    params = {
+        "stage": "demos", "seeds": [int(s) for s in seeds], "n_configs": n_configs, "level": level,
+        "image_size": image_size, "history_len": history_len, "horizon": horizon, "failure_rate": failure_rate,
+        "branch_rate": branch_rate, "branch_failure_rate": branch_failure_rate, "max_steps": max_steps,
+        "seed": seed,
+    }
+
+    def collect_task(task_seed: int) -> Rows:
+        rows: Rows = {kind: [] for kind in DEMO_KINDS}
+        for config in range(n_configs):
+            env = AssemblyEnv(generate_task(task_seed, level, config), image_size=image_size,
+                              failure_rate=failure_rate, max_steps=max_steps)
+            rng = episode_rng(seed, task_seed, config)
+            traj = run_episode(env, _expert, reset_seed=int(rng.integers(2**31)))
+            rows["demos"] += [{**row, "failed": traj.failed[t]} for t, row in enumerate(step_rows(traj, history_len))]
+            rows["critic"] += critic_rows(traj, horizon, source="demos")
+            rows["dynamics"] += dynamics_rows(traj) + branch_rows(env, traj, rng, branch_rate, branch_failure_rate)
+            env.close()
+        return rows
+
+    return collect_shards(out_dir, params, list(seeds), shard_size, DEMO_KINDS, collect_task,
+                          desc="expert demos", max_shards=max_shards)
+
+
+def _expert(obs: dict, history: list[str], expert_action: str) -> tuple[str, None, bool]:
+    return expert_action, None, False
+
+
+def branch_rows(env: AssemblyEnv, traj: Trajectory, rng: np.random.Generator, rate: float,
+                failure_rate: float) -> list[dict[str, Any]]:
+    """Random-action transitions from the trajectory's states (not executed; see the module doc)."""
+    task, rows = traj.task, []
+    task_json, actions = task.to_json(), all_actions(task.colors)
+    for t in range(traj.length):
+        # Every draw happens at every step, so the stream does not depend on the outcomes.
+        branch, any_action, fail = rng.random() < rate, rng.random() < 0.5, rng.random() < failure_rate
+        pick = rng.random()
+        if not branch:
+            continue
+        state = traj.states[t]
+        outcomes = {a: transition(task, state, parse_action(a, task.colors)) for a in actions}
+        mistakes = [a for a, (_, error) in outcomes.items() if error is None and a != traj.expert_actions[t]]
+        pool = actions if any_action or not mistakes else mistakes
+        action = pool[int(pick * len(pool))]
+        next_state, error = outcomes[action]
+        valid = error is None
+        did_fail = valid and fail
+        if did_fail:
+            next_state = failed(state, parse_action(action, task.colors))
+        next_image = traj.images[t] if next_state == state else encode_image(env.render_state(next_state))
+        rows.append(transition_row(task, task_json, t, state, traj.images[t], action, next_state, next_image,
+                                   valid, did_fail, "random"))
+    return rows
