@@ -26,7 +26,7 @@ class HashPolicy:
             raise KeyboardInterrupt("simulated interruption")
         assert obs["image"].shape == obs["goal_image"].shape == (32, 32, 3)
         actions = all_actions(obs["colors"])
-        return actions[zlib.crc32(obs["image"].tobytes() + bytes(len(history))) % len(actions)]
+        return actions[zlib.crc32(obs["image"].tobytes() + bytes(len(history))) % len(actions)], {}
 
 
 @pytest.fixture(scope="module")

@@ -6,12 +6,12 @@ sharded and resumable (`vgmr.data.shards`).
 
 from vgmr.data.demos import DEMO_KINDS, collect_demos
 from vgmr.data.io import DataError, ImageDataset, decode_image, encode_image, read_dataset, write_shard
-from vgmr.data.rollouts import ROLLOUT_KINDS, Policy, collect_rollouts
+from vgmr.data.rollouts import ROLLOUT_KINDS, collect_rollouts
 from vgmr.data.schema import KINDS, columns, describe, schema
 from vgmr.data.shards import check_params, load_manifest
 
 __all__ = [
     "DEMO_KINDS", "collect_demos", "DataError", "ImageDataset", "decode_image", "encode_image", "read_dataset",
-    "write_shard", "ROLLOUT_KINDS", "Policy", "collect_rollouts", "KINDS", "columns", "describe", "schema",
+    "write_shard", "ROLLOUT_KINDS", "collect_rollouts", "KINDS", "columns", "describe", "schema",
     "check_params", "load_manifest",
 ]

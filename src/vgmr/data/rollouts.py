@@ -1,6 +1,6 @@
 """Post-training rollouts (Algorithm 1): the policy acts, the expert labels, Δd relabels.
 
-Per step t of an episode: the learner proposes a^L_t = policy.act(obs, history), the
+Per step t of an episode: the learner proposes a^L_t from `policy.act(obs, history)` (a `vgmr.agents.Agent`), the
 expert gives a*_t; a^L_t is executed with probability `p_learner`, a*_t otherwise. After
 the episode ends (success or `max_steps`), every step yields
 
@@ -16,28 +16,18 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 from vgmr.data.shards import Rows, collect_shards
 from vgmr.data.trajectory import critic_rows, dynamics_rows, episode_rng, reflect_rows, run_episode, step_rows
+from vgmr.agents.base import Agent
 from vgmr.env import AssemblyEnv, generate_task
 
 ROLLOUT_KINDS = ("propose", "reflect", "reflect_image", "critic", "dynamics")
 
 
-class Policy(Protocol):
-    """What the collector needs of a policy (the VLM, or a stand-in in tests).
-
-    `obs` is the env observation ("image", "goal_image": uint8 (H, W, 3)) plus "colors",
-    the task's piece colours in task order (the prompts list them); `history` holds every
-    action executed so far in the episode, oldest first (the policy shows the last few).
-    """
-
-    def act(self, obs: dict[str, Any], history: list[str]) -> str: ...
-
-
 def collect_rollouts(
-    policy: Policy,
+    policy: Agent,
     seeds: Sequence[int],
     n_configs: int,
     out_dir: str | Path,
@@ -79,7 +69,7 @@ def collect_rollouts(
             colors = list(task.colors)
 
             def choose(obs: dict, history: list[str], expert_action: str) -> tuple[str, str, bool]:
-                learner_action = policy.act({**obs, "colors": colors}, history)
+                learner_action, _ = policy.act({**obs, "colors": colors}, history)
                 from_learner = bool(rng.random() < p_learner)
                 return (learner_action if from_learner else expert_action), learner_action, from_learner
 
