@@ -1,0 +1,1 @@
+"""Evaluation: the closed-loop harness, result summaries with 95 % intervals."""

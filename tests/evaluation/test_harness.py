@@ -1,0 +1,62 @@
+import csv
+import json
+
+import pytest
+
+from vgmr.agents import RandomAgent
+from vgmr.config import EnvConfig
+from vgmr.env import Expert, generate_task
+from vgmr.evaluation.harness import evaluate, one_step_advantage, run_episode
+
+ENV = EnvConfig(image_size=32, max_steps=30)
+
+
+class RevisingAgent:
+    """Proposes an invalid action, then 'reflects' to a different one every step."""
+
+    def act(self, obs, history):
+        return "done", {"proposed": f"insert {obs['colors'][0]}", "reflected": True}
+
+
+def test_random_floor_fails_and_rows_are_complete():
+    task = generate_task(0)
+    row = run_episode(RandomAgent(seed=0), task, ENV)
+    assert row["success"] == 0 and row["steps"] == ENV.max_steps and row["sec_per_step"] >= 0
+
+
+def test_revisions_record_true_advantages():
+    task = generate_task(1)
+    row = run_episode(RevisingAgent(), task, ENV)
+    revisions = json.loads(row["revisions"])
+    assert row["reflections"] == ENV.max_steps == len(revisions)
+    assert all(r["advantage_final"] == 0 for r in revisions)  # "done" is invalid: no progress
+
+
+def test_one_step_advantage_of_the_expert_is_one():
+    from vgmr.env import State
+
+    task = generate_task(2)
+    state, expert = State.initial(task), Expert(task)
+    assert one_step_advantage(task, expert, state, expert.act(state)) == 1
+    assert one_step_advantage(task, expert, state, "gibberish") == 0
+
+
+def test_evaluate_appends_and_resumes(tmp_path):
+    out = tmp_path / "episodes.csv"
+    evaluate(lambda: RandomAgent(seed=1), "random", "none", [0, 1], 2, out, ENV)
+    rows = list(csv.DictReader(out.open()))
+    assert [(r["task_seed"], r["config"]) for r in rows] == [("0", "0"), ("0", "1"), ("1", "0"), ("1", "1")]
+
+    def fail():
+        raise AssertionError("nothing is left to run, so no agent should be built")
+
+    evaluate(fail, "random", "none", [0, 1], 2, out, ENV)
+    evaluate(lambda: RandomAgent(seed=1), "random", "none", [0, 1, 2], 2, out, ENV)
+    assert len(list(csv.DictReader(out.open()))) == 6
+
+
+def test_a_foreign_csv_is_refused(tmp_path):
+    out = tmp_path / "other.csv"
+    out.write_text("a,b\n1,2\n")
+    with pytest.raises(ValueError, match="missing columns"):
+        evaluate(lambda: RandomAgent(), "random", "none", [0], 1, out, ENV)
