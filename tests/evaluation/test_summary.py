@@ -1,3 +1,5 @@
+import math
+
 import pandas as pd
 import pytest
 
@@ -14,7 +16,7 @@ def test_wilson_interval_matches_scipy(wins, n):
 
 def test_wilson_interval_stays_in_range():
     assert wilson_interval(0, 10)[0] == pytest.approx(0.0) and wilson_interval(10, 10)[1] == pytest.approx(1.0)
-    assert wilson_interval(0, 0) != wilson_interval(0, 0)  # nan: no episodes, no interval
+    assert all(math.isnan(bound) for bound in wilson_interval(0, 0))  # no episodes, no interval
 
 
 def test_summary_weights_time_by_steps_and_counts_reflections():
