@@ -1,0 +1,54 @@
+"""Model latencies at the `default` sizes (untrained weights: latency does not depend on them).
+
+VLM proposal (constrained beam search, W candidates) for 1 context and for K = 4 contexts
+batched, and diffusion `imagine` per image; each the median of a few timed runs after a
+warm-up run.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from typing import Callable
+
+import numpy as np
+import torch
+
+from vgmr.config import load_config
+from vgmr.env.actions import COLORS
+from vgmr.models import Context, DiffusionDynamics, VLMPolicy
+
+
+def _median_seconds(work: Callable[[], object], repeats: int) -> float:
+    work()  # warm-up: first calls allocate and pick kernels
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        work()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def run(repeats: int = 3, contexts: int = 4) -> list[tuple[str, float, str]]:
+    config = load_config("default")
+    size = config.env.image_size
+    rng = np.random.default_rng(config.seed)
+    images = rng.integers(0, 256, (2 * contexts, size, size, 3), dtype=np.uint8)  # (2K, H, W, 3)
+    batch = [Context(images[2 * i], images[2 * i + 1], ["pick up red", "insert red"], list(COLORS[:8]))
+             for i in range(contexts)]
+    policy = VLMPolicy(config.vlm, seed=config.seed)
+    width = config.vlm.num_candidates
+    one = _median_seconds(lambda: policy.propose(batch[:1]), repeats)
+    many = _median_seconds(lambda: policy.propose(batch), repeats)
+
+    dynamics = DiffusionDynamics(config.dynamics, seed=config.seed)
+    actions = ["pick up red"] * contexts
+    generator = torch.Generator().manual_seed(config.seed)
+    imagine = _median_seconds(lambda: dynamics.imagine(images[:contexts], actions, generator=generator), repeats)
+    steps = config.dynamics.num_inference_steps
+    return [
+        (f"VLM propose, 1 context, W={width}, {size}px", 1000 * one, "ms"),
+        (f"VLM propose, K={contexts} contexts batched, W={width}, {size}px", 1000 * many, "ms"),
+        (f"diffusion imagine per image (batch {contexts}, {steps} DDIM steps, {size}px)",
+         1000 * imagine / contexts, "ms"),
+    ]

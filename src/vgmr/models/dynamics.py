@@ -1,0 +1,195 @@
+"""Dynamics models: imagine the image after an action, `imagine(images, actions) -> images`.
+
+- `SimDynamics`: exact, from env state snapshots (the "sim" variants of the paper's figures);
+- `DiffusionDynamics`: a pixel-space `diffusers.UNet2DConditionModel` trained from scratch;
+- `InstructPix2PixDynamics` (`dynamics_ip2p.py`): the paper's InstructPix2Pix, loaded locally.
+
+Images are uint8 arrays (B, H, W, 3); one action (text) per image; one step per call, so an
+H-step future is H calls. Learned models ignore `states`; the simulator needs them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Protocol, Sequence, runtime_checkable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from diffusers import DDIMScheduler, UNet2DConditionModel
+
+from vgmr.config import DynamicsConfig
+from vgmr.env.actions import COLORS, all_actions, parse_action
+from vgmr.models.common import (
+    CONFIG_FILE, load_config_section, require_dir, resolve_device, resolve_dtype, save_config, seeded,
+    to_float_images, to_uint8_images,
+)
+
+# Every action over the full palette gets a learned embedding; one more id is the null
+# action that classifier-free guidance contrasts with.
+ACTIONS: tuple[str, ...] = tuple(all_actions(COLORS))
+NULL_ACTION = len(ACTIONS)
+
+
+@runtime_checkable
+class Dynamics(Protocol):
+    """Predicts the next image of each (image, action) pair."""
+
+    def imagine(self, images: np.ndarray, actions: Sequence[str], states: Sequence[Any] | None = None,
+                generator: torch.Generator | None = None) -> np.ndarray:
+        """uint8 (B, H, W, 3) images and B actions -> uint8 (B, H, W, 3) next images."""
+        ...
+
+
+class SimDynamics:
+    """Exact dynamics from the env's rules and renderer (failure rate 0, the env untouched).
+
+    The simulator needs the symbolic states behind the images: `imagine(images, actions,
+    states)`, or `transition` + `render` to follow the states through an H-step plan.
+    An invalid action leaves the state (and the image) unchanged, as in the env.
+    """
+
+    def __init__(self, env: Any):
+        self.env = env
+
+    def transition(self, states: Sequence[Any], actions: Sequence[str]) -> list[Any]:
+        """The state after each action, as `env.step` would give with ε = 0."""
+        from vgmr.env.rules import transition  # the env imports MuJoCo: load it only when simulating
+
+        task = self.env.task
+        next_states = []
+        for state, action in zip(states, actions, strict=True):
+            try:
+                next_state, _ = transition(task, state, parse_action(action, task.colors))
+            except ValueError:  # a malformed action, like an invalid one, changes nothing
+                next_state = state
+            next_states.append(next_state)
+        return next_states
+
+    def render(self, states: Sequence[Any]) -> np.ndarray:
+        """uint8 (B, H, W, 3) images of `states`."""
+        return np.stack([self.env.render_state(state) for state in states])
+
+    def imagine(self, images: np.ndarray, actions: Sequence[str], states: Sequence[Any] | None = None,
+                generator: torch.Generator | None = None) -> np.ndarray:
+        if states is None:
+            raise ValueError("SimDynamics.imagine needs the states behind the images (states=...)")
+        return self.render(self.transition(states, actions))
+
+
+def action_ids(actions: Sequence[str], device: torch.device) -> torch.Tensor:
+    """Action texts -> embedding ids (B,), normalised by the action parser."""
+    return torch.tensor([ACTIONS.index(str(parse_action(action))) for action in actions], device=device)
+
+
+def _build_unet(config: DynamicsConfig) -> UNet2DConditionModel:
+    """Pixel-space UNet: noisy next image + current image in (6 channels), noise out (3).
+
+    The action enters through the class embedding, added to the time embedding; no
+    cross-attention blocks, which cost 3x more on CPU for a one-token condition.
+    """
+    levels = len(config.block_out_channels)
+    return UNet2DConditionModel(
+        sample_size=config.image_size, in_channels=6, out_channels=3,
+        down_block_types=("DownBlock2D",) * levels, up_block_types=("UpBlock2D",) * levels,
+        mid_block_type="UNetMidBlock2D", block_out_channels=tuple(config.block_out_channels),
+        layers_per_block=config.layers_per_block, num_class_embeds=NULL_ACTION + 1,
+        norm_num_groups=min(8, config.block_out_channels[0]),
+        attention_head_dim=config.block_out_channels[-1] // 2,
+    )
+
+
+class DiffusionDynamics:
+    """Action-conditioned image-to-image diffusion (`.unet`, DDIM `.scheduler`), trained from scratch."""
+
+    def __init__(self, config: DynamicsConfig, seed: int = 0, device: str | torch.device | None = None):
+        self.config = config
+        self.device = resolve_device(device)
+        with seeded(seed):
+            self.unet = _build_unet(config)
+        self.scheduler = DDIMScheduler(
+            num_train_timesteps=config.num_train_timesteps, prediction_type=config.prediction_type,
+            # trailing spacing reaches t = T at the first of few steps (Lin et al. 2024)
+            timestep_spacing="trailing", clip_sample=True,
+        )
+        self._place()
+
+    def _place(self) -> None:
+        dtype = resolve_dtype(self.config.dtype)
+        self.unet.to(self.device).eval()
+        if dtype != torch.float32:  # a no-op cast would still make diffusers warn
+            self.unet.to(dtype)
+
+    def parameters(self):
+        return self.unet.parameters()
+
+    def _predict(self, noisy: torch.Tensor, current: torch.Tensor, timesteps: torch.Tensor,
+                 labels: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([noisy, current], dim=1).to(self.unet.dtype)  # (B, 6, H, W)
+        return self.unet(x, timesteps, encoder_hidden_states=None, class_labels=labels).sample.float()
+
+    def loss(self, images: np.ndarray, actions: Sequence[str], next_images: np.ndarray,
+             generator: torch.Generator | None = None) -> torch.Tensor:
+        """DDPM objective: MSE of the prediction (noise, by default) at random timesteps.
+
+        With probability `cond_dropout` an action is replaced by the null action, which
+        teaches the unconditional prediction that classifier-free guidance needs.
+        """
+        current = to_float_images(images, self.device)  # (B, 3, H, W)
+        target_images = to_float_images(next_images, self.device)  # (B, 3, H, W)
+        batch = current.shape[0]
+        noise = torch.randn(target_images.shape, generator=generator).to(self.device)  # (B, 3, H, W)
+        timesteps = torch.randint(0, self.config.num_train_timesteps, (batch,), generator=generator).to(self.device)
+        drop = torch.rand(batch, generator=generator).to(self.device) < self.config.cond_dropout  # (B,)
+        labels = action_ids(actions, self.device).masked_fill(drop, NULL_ACTION)  # (B,)
+        noisy = self.scheduler.add_noise(target_images, noise, timesteps)  # (B, 3, H, W)
+        prediction = self._predict(noisy, current, timesteps, labels)  # (B, 3, H, W)
+        target = {"epsilon": noise, "sample": target_images}.get(self.config.prediction_type)
+        if target is None:
+            target = self.scheduler.get_velocity(target_images, noise, timesteps)
+        return F.mse_loss(prediction, target)
+
+    @torch.no_grad()
+    def imagine(self, images: np.ndarray, actions: Sequence[str], states: Sequence[Any] | None = None,
+                generator: torch.Generator | None = None) -> np.ndarray:
+        """DDIM sampling in `num_inference_steps` steps, guided by `guidance_scale` when > 1."""
+        current = to_float_images(images, self.device)  # (B, 3, H, W)
+        if len(actions) != current.shape[0]:
+            raise ValueError(f"{len(actions)} actions for {current.shape[0]} images")
+        labels = action_ids(actions, self.device)  # (B,)
+        guided = self.config.guidance_scale > 1
+        if guided:  # conditional and unconditional predictions in one batch
+            current = torch.cat([current, current])  # (2B, 3, H, W)
+            labels = torch.cat([labels, torch.full_like(labels, NULL_ACTION)])  # (2B,)
+        sample = torch.randn((len(actions), *current.shape[1:]), generator=generator).to(self.device)  # (B, 3, H, W)
+        self.scheduler.set_timesteps(self.config.num_inference_steps, device=self.device)
+        for t in self.scheduler.timesteps:
+            model_input = torch.cat([sample, sample]) if guided else sample
+            prediction = self._predict(model_input, current, t.expand(len(model_input)), labels)
+            if guided:
+                conditional, unconditional = prediction.chunk(2)  # (B, 3, H, W) each
+                prediction = unconditional + self.config.guidance_scale * (conditional - unconditional)
+            sample = self.scheduler.step(prediction, t, sample).prev_sample  # (B, 3, H, W)
+        return to_uint8_images(sample)
+
+    def save_pretrained(self, path: str | Path) -> None:
+        """Write `unet/` and `scheduler/` (diffusers layout, safetensors) and the DynamicsConfig."""
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        self.unet.save_pretrained(path / "unet")
+        self.scheduler.save_pretrained(path / "scheduler")
+        save_config(self.config, path)
+
+    @classmethod
+    def from_pretrained(cls, path: str | Path, device: str | torch.device | None = None) -> "DiffusionDynamics":
+        """Load a directory written by `save_pretrained`; missing or damaged files name the path."""
+        path = require_dir(path, CONFIG_FILE, "unet/config.json", "unet/diffusion_pytorch_model.safetensors")
+        dynamics = cls(load_config_section(DynamicsConfig, path), device="cpu")
+        try:
+            dynamics.unet = UNet2DConditionModel.from_pretrained(path / "unet")
+            dynamics.scheduler = DDIMScheduler.from_pretrained(path / "scheduler")
+        except Exception as error:  # diffusers raises OSError, ValueError or safetensors errors
+            raise ValueError(f"corrupt dynamics checkpoint {path}: {error}") from error
+        dynamics.device = resolve_device(device)
+        dynamics._place()
+        return dynamics

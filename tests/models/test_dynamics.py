@@ -1,0 +1,156 @@
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from vgmr.models import ACTIONS, DiffusionDynamics, Dynamics, InstructPix2PixDynamics, SimDynamics
+
+
+def generator(seed: int = 0) -> torch.Generator:
+    return torch.Generator().manual_seed(seed)
+
+
+@pytest.fixture(scope="module")
+def dynamics():
+    from vgmr.config import load_config
+
+    return DiffusionDynamics(load_config("smoke").dynamics, seed=0)
+
+
+def test_unet_layout(dynamics, cfg):
+    unet = dynamics.unet
+    assert unet.config.in_channels == 6 and unet.config.out_channels == 3  # noisy next + current image
+    assert unet.config.sample_size == cfg.dynamics.image_size
+    assert unet.config.num_class_embeds == len(ACTIONS) + 1  # every action + the null action
+    assert all("CrossAttn" not in block for block in unet.config.down_block_types)
+    assert type(dynamics.scheduler).__name__ == "DDIMScheduler"
+    assert isinstance(dynamics, Dynamics)
+
+
+def test_imagine_shapes_and_seeding(dynamics, cfg, images):
+    size = cfg.dynamics.image_size
+    current = images(3, size)
+    actions = ["pick up red", "insert blue", "done"]
+    out = dynamics.imagine(current, actions, generator=generator(0))
+    assert out.shape == current.shape and out.dtype == np.uint8
+    assert np.array_equal(out, dynamics.imagine(current, actions, generator=generator(0)))
+    assert not np.array_equal(out, dynamics.imagine(current, actions, generator=generator(1)))
+    with pytest.raises(ValueError, match="not an action"):
+        dynamics.imagine(current, ["fly red", "done", "done"])
+
+
+def test_guidance_off_is_one_pass(cfg, images):
+    plain = DiffusionDynamics(dataclasses.replace(cfg.dynamics, guidance_scale=1.0))
+    out = plain.imagine(images(2, cfg.dynamics.image_size), ["done", "insert red"], generator=generator())
+    assert out.shape == (2, cfg.dynamics.image_size, cfg.dynamics.image_size, 3)
+
+
+@pytest.mark.parametrize("prediction_type", ["v_prediction", "sample"])
+def test_other_objectives_train(cfg, images, prediction_type):
+    model = DiffusionDynamics(dataclasses.replace(cfg.dynamics, prediction_type=prediction_type))
+    size = cfg.dynamics.image_size
+    loss = model.loss(images(2, size), ["done", "insert red"], images(2, size), generator=generator())
+    loss.backward()
+    assert torch.isfinite(loss)
+
+
+def test_overfits_one_batch(cfg, images):
+    model = DiffusionDynamics(cfg.dynamics, seed=0)  # the DDPM noise (epsilon) objective
+    size = cfg.dynamics.image_size
+    current, following = images(4, size), images(4, size)
+    actions = ["pick up red", "insert blue", "done", "reorient green"]
+    optimizer = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    model.unet.train()
+    losses = []
+    for _ in range(70):
+        # the same noise, timesteps and dropout each step: one fixed batch to overfit
+        loss = model.loss(current, actions, following, generator=generator(0))
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    assert losses[-1] < losses[0] / 10
+
+
+def test_save_load_round_trip(dynamics, cfg, images, tmp_path):
+    dynamics.save_pretrained(tmp_path / "dyn")
+    loaded = DiffusionDynamics.from_pretrained(tmp_path / "dyn")
+    assert loaded.config == dynamics.config
+    current = images(2, cfg.dynamics.image_size)
+    actions = ["pick up red", "put down red"]
+    assert np.array_equal(loaded.imagine(current, actions, generator=generator(3)),
+                          dynamics.imagine(current, actions, generator=generator(3)))
+
+
+def test_missing_and_corrupt_checkpoints_name_the_path(dynamics, tmp_path, corrupt):
+    with pytest.raises(FileNotFoundError, match=str(tmp_path / "gone")):
+        DiffusionDynamics.from_pretrained(tmp_path / "gone")
+    dynamics.save_pretrained(tmp_path / "dyn")
+    corrupt(tmp_path / "dyn" / "unet" / "diffusion_pytorch_model.safetensors")
+    with pytest.raises(ValueError, match=str(tmp_path / "dyn")):
+        DiffusionDynamics.from_pretrained(tmp_path / "dyn")
+
+
+def test_sim_dynamics_matches_env_steps():
+    from vgmr.env import AssemblyEnv, Expert, generate_task
+
+    env = AssemblyEnv(generate_task(0), image_size=32)
+    try:
+        obs, _ = env.reset(seed=0)
+        sim = SimDynamics(env)
+        state = env.get_state()
+        action = Expert(env.task).act(state)
+        imagined = sim.imagine(obs["image"][None], [action], states=[state])
+        assert env.get_state() == state  # imagining leaves the env alone
+        stepped, *_ = env.step(action)
+        assert np.array_equal(imagined[0], stepped["image"])
+        # invalid and malformed actions change nothing, as in the env
+        unchanged = sim.transition([state, state], ["insert " + env.task.colors[0] + "x", "done"])
+        assert unchanged == [state, state]
+        with pytest.raises(ValueError, match="states"):
+            sim.imagine(obs["image"][None], [action])
+    finally:
+        env.close()
+
+
+def _save_tiny_instruct_pix2pix(path) -> None:
+    """A pipeline in InstructPix2Pix's layout, a few thousand parameters per component."""
+    from diffusers import AutoencoderKL, DDIMScheduler, StableDiffusionInstructPix2PixPipeline, UNet2DConditionModel
+    from transformers import CLIPTextConfig, CLIPTextModel
+
+    from vgmr.models.tokenizer import build_tokenizer
+
+    torch.manual_seed(0)
+    tokenizer = build_tokenizer()
+    tokenizer.model_max_length = 8
+    text_encoder = CLIPTextModel(CLIPTextConfig(
+        vocab_size=len(tokenizer), hidden_size=16, intermediate_size=32, num_hidden_layers=1, num_attention_heads=2,
+        max_position_embeddings=8, pad_token_id=tokenizer.pad_token_id, eos_token_id=tokenizer.eos_token_id,
+    ))
+    unet = UNet2DConditionModel(
+        sample_size=8, in_channels=8, out_channels=4, layers_per_block=1, block_out_channels=(8, 16),
+        down_block_types=("CrossAttnDownBlock2D", "DownBlock2D"), up_block_types=("UpBlock2D", "CrossAttnUpBlock2D"),
+        cross_attention_dim=16, norm_num_groups=8, attention_head_dim=4,
+    )
+    vae = AutoencoderKL(
+        down_block_types=("DownEncoderBlock2D",) * 2, up_block_types=("UpDecoderBlock2D",) * 2,
+        block_out_channels=(8, 8), latent_channels=4, norm_num_groups=8, sample_size=32,
+    )
+    StableDiffusionInstructPix2PixPipeline(
+        vae=vae, text_encoder=text_encoder, tokenizer=tokenizer, unet=unet, scheduler=DDIMScheduler(),
+        safety_checker=None, feature_extractor=None, requires_safety_checker=False,
+    ).save_pretrained(path)
+
+
+def test_instruct_pix2pix_from_a_local_directory(cfg, images, tmp_path):
+    _save_tiny_instruct_pix2pix(tmp_path / "ip2p")
+    config = dataclasses.replace(cfg.dynamics, pretrained_dir=str(tmp_path / "ip2p"), num_inference_steps=2)
+    model = InstructPix2PixDynamics(config)
+    current = images(2, 32)
+    out = model.imagine(current, ["pick up red", "insert blue"], generator=generator(0))
+    assert out.shape == current.shape and out.dtype == np.uint8
+    assert np.array_equal(out, model.imagine(current, ["pick up red", "insert blue"], generator=generator(0)))
+    assert isinstance(model, Dynamics)
+    with pytest.raises(FileNotFoundError, match=str(tmp_path / "none")):
+        InstructPix2PixDynamics.from_pretrained(tmp_path / "none")
