@@ -157,6 +157,56 @@ class DataConfig:
 
 
 @dataclass
+class PlannerConfig:
+    """Value-guided multi-path reflection (`vgmr.planner.agent`), sections 3.3-3.5."""
+
+    num_paths: int = 4
+    """K: imagined futures, one per top-K proposed first action (the beam size)"""
+    beam_width: int = 2
+    """W: continuations each path proposes at every later depth; the K best of the K x W survive"""
+    horizon: int = 3
+    """H: imagined steps per path (the paper: 5)"""
+    n_base: int = 1
+    """N: top paths by Δd that form the base set of the aggregation"""
+    sigma: float = 1.0
+    """σ: a non-base path with Δd >= σ is a promising reference, else a suboptimal one"""
+    alpha1: float = 0.5
+    """α1: weight of the reference in complementary decoding"""
+    alpha2: float = 0.5
+    """α2: weight of the reference in contrastive decoding"""
+    gamma: float = 0.3
+    """γ: JSD (natural log) below which a suboptimal reference is still complementary"""
+    use_trigger: bool = True
+    """exit early with the proposal when the trigger's confidence reaches trigger.threshold"""
+    aggregation: str = "decode"
+    """how the K reflect contexts become one action: decode (eqs. 3-4), best_of_n, majority"""
+    value: str = "critic"
+    """Δd of each path from the learned critic, or "oracle": the simulator's true Δd"""
+    mcts_simulations: int = 50
+    """MCTS baseline: simulations per decision"""
+    mcts_exploration: float = 1.0
+    """MCTS baseline: UCT exploration constant"""
+
+
+@dataclass
+class ZeroShotConfig:
+    """The zero-shot baseline: any OpenAI-compatible chat endpoint (off unless configured).
+
+    Empty fields fall back to the environment: VGMR_ZERO_SHOT_URL, VGMR_ZERO_SHOT_MODEL,
+    and the key from the variable named by `api_key_env`.
+    """
+
+    base_url: str = ""
+    """endpoint base, e.g. http://127.0.0.1:8000/v1 (POSTs go to {base_url}/chat/completions)"""
+    model: str = ""
+    """model name sent with every request"""
+    api_key_env: str = "OPENAI_API_KEY"
+    """environment variable that holds the API key (never stored in configs or results)"""
+    timeout_s: float = 120.0
+    """seconds to wait for one reply"""
+
+
+@dataclass
 class TrainConfig:
     """One training stage (`vgmr.training.loop.fit`): optimisation, early stopping, budget."""
 
@@ -192,6 +242,8 @@ class Config:
     trigger: TriggerConfig = field(default_factory=TriggerConfig)
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
     data: DataConfig = field(default_factory=DataConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    zero_shot: ZeroShotConfig = field(default_factory=ZeroShotConfig)
     train_policy: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, max_epochs=20, patience=3))
     train_critic: TrainConfig = field(default_factory=TrainConfig)
     train_trigger: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3))
@@ -296,6 +348,23 @@ def validate(config: Config) -> None:
         raise ValueError(f"env.max_steps={env.max_steps}; allowed: a positive number of steps")
     _validate_models(config)
     _validate_data(config)
+    _validate_planner(config.planner)
+
+
+AGGREGATIONS = ("decode", "best_of_n", "majority")
+VALUES = ("critic", "oracle")
+
+
+def _validate_planner(planner: PlannerConfig) -> None:
+    for name in ("num_paths", "beam_width", "horizon", "mcts_simulations"):
+        if getattr(planner, name) < 1:
+            raise ValueError(f"planner.{name}={getattr(planner, name)}; allowed: a positive integer")
+    if not 1 <= planner.n_base <= planner.num_paths:
+        raise ValueError(f"planner.n_base={planner.n_base}; allowed: 1 to planner.num_paths={planner.num_paths}")
+    if planner.aggregation not in AGGREGATIONS:
+        raise ValueError(f"planner.aggregation={planner.aggregation!r}; allowed: {', '.join(AGGREGATIONS)}")
+    if planner.value not in VALUES:
+        raise ValueError(f"planner.value={planner.value!r}; allowed: {', '.join(VALUES)}")
 
 
 DTYPES = ("float32", "bfloat16", "float16")

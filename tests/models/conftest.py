@@ -1,7 +1,6 @@
 """Shared fixtures of the model tests: the smoke configuration, seeded images, file damage."""
 
 import numpy as np
-import torch
 import pytest
 
 from vgmr.config import load_config
@@ -27,16 +26,3 @@ def images(rng):
 def corrupt():
     """corrupt(path) overwrites a checkpoint file with bytes no loader accepts."""
     return lambda path: path.write_bytes(b"not a checkpoint")
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Run each model test on one intra-op thread, then restore the caller's setting.
-
-    Tiny models gain nothing from a second thread, and when another process holds the
-    other core, OpenMP's waiting makes a 2-thread step 10-100x slower.
-    """
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)

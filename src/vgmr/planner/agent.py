@@ -1,0 +1,131 @@
+"""The value-guided multi-path reflection agent (section 3.5) and its ablations.
+
+Per step: propose -> trigger (exit early when confident) -> beam search over
+imagined futures -> Δd per path (critic, or the simulator's truth for "oracle
+value") -> K reflect contexts with the verbalised Δd -> one action, by
+aggregated decoding (eqs. 3-4), Best-of-N by probability score, or majority vote.
+Single-path reflection is K = 1; the beam-width sweep varies W.
+
+`obs` may carry "task" and "state" (the simulator's truth): they are read only by
+simulator dynamics and the oracle value, never by the VLM, the critic or the trigger.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+import torch
+
+from vgmr.config import PlannerConfig
+from vgmr.env import ActionParseError, Expert, all_actions, parse_action
+from vgmr.models import Context, Critic, Trigger, VLMPolicy
+from vgmr.models.dynamics import Dynamics, SimDynamics
+from vgmr.planner.decoding import decode_aggregated
+from vgmr.planner.search import ImaginedPath, imagine_paths
+
+
+@contextmanager
+def timed(seconds: dict[str, float], stage: str):
+    """Add the wall time of the block to `seconds[stage]`."""
+    start = time.perf_counter()
+    yield
+    seconds[stage] = seconds.get(stage, 0.0) + time.perf_counter() - start
+
+
+class ValueGuidedAgent:
+    """`act(obs, history) -> (action, info)`; info records every stage and its wall time."""
+
+    def __init__(self, policy: VLMPolicy, dynamics: Dynamics, config: PlannerConfig,
+                 critic: Critic | None = None, trigger: Trigger | None = None, trigger_threshold: float = 0.5):
+        if config.value == "critic" and critic is None:
+            raise ValueError("planner.value='critic' needs a trained critic (or use value='oracle')")
+        if config.use_trigger and trigger is None:
+            raise ValueError("planner.use_trigger needs a trained trigger (or set use_trigger=False)")
+        self.policy, self.dynamics, self.config = policy, dynamics, config
+        self.critic, self.trigger, self.trigger_threshold = critic, trigger, trigger_threshold
+        self.needs_state = config.value == "oracle" or isinstance(dynamics, SimDynamics)
+
+    def act(self, obs: dict[str, Any], history: list[str]) -> tuple[str, dict[str, Any]]:
+        seconds: dict[str, float] = {}
+        context = Context(obs["goal_image"], obs["image"], list(history), list(obs["colors"]))
+        width = max(self.config.num_paths, self.config.beam_width)
+        with timed(seconds, "propose"):
+            proposal = self.policy.propose([context], width=width)[0]
+        proposed = proposal.actions[0]
+        info: dict[str, Any] = {"proposed": proposed, "reflected": False, "seconds": seconds}
+        if self.config.use_trigger:
+            with timed(seconds, "trigger"):
+                hidden = self.policy.hidden_state([context], [proposed])  # (1, D)
+                confidence = float(self.trigger.predict(hidden.to(self.trigger.device))[0])
+            info["confidence"] = confidence
+            if confidence >= self.trigger_threshold:
+                return self._finish(proposed, info, obs)
+        task, state = (obs.get("task"), obs.get("state")) if self.needs_state else (None, None)
+        if self.needs_state and (task is None or state is None):
+            raise ValueError("simulator dynamics and the oracle value need obs['task'] and obs['state']")
+        with timed(seconds, "imagine"):
+            paths = imagine_paths(self.policy, self.dynamics, context, proposal, self.config.num_paths,
+                                  self.config.beam_width, self.config.horizon, task, state)
+        with timed(seconds, "critic"):
+            advantages = self._advantages(obs, paths)
+        reflect = [
+            Context(context.goal_image, context.image, context.history, context.colors,
+                    plan=path.actions, delta_d=float(adv))
+            for path, adv in zip(paths, advantages)
+        ]
+        with timed(seconds, "decode"):
+            action = self._decide(reflect, advantages)
+        info.update(reflected=True, plans=[p.actions for p in paths], advantages=[float(a) for a in advantages])
+        return self._finish(action, info, obs)
+
+    def _advantages(self, obs: dict[str, Any], paths: list[ImaginedPath]) -> np.ndarray:
+        """Δd of each path: the critic's estimate, or d(s_t) - d(s_{t+H}) from the simulator."""
+        if self.config.value == "oracle":
+            expert = Expert(obs["task"])
+            start = expert.distance(obs["state"])
+            return np.array([start - expert.distance(path.states[-1]) for path in paths], dtype=np.float64)
+        k = len(paths)
+        with torch.no_grad():
+            estimate = self.critic(np.stack([obs["image"]] * k), np.stack([p.images[-1] for p in paths]),
+                                   np.stack([obs["goal_image"]] * k))  # (K,)
+        return estimate.double().cpu().numpy()
+
+    def _decide(self, reflect: list[Context], advantages: np.ndarray) -> str:
+        if self.config.aggregation == "decode":
+            return self._decode(reflect, advantages)
+        proposals = self.policy.propose(reflect, width=1)
+        answers = [(p.actions[0], p.log_probs[0]) for p in proposals]
+        if self.config.aggregation == "best_of_n":
+            return max(answers, key=lambda a: a[1])[0]
+        votes = Counter(action for action, _ in answers)
+        best_score = {a: max(lp for b, lp in answers if b == a) for a in votes}
+        return max(votes, key=lambda a: (votes[a], best_score[a]))  # majority, ties by probability
+
+    def _decode(self, reflect: list[Context], advantages: np.ndarray) -> str:
+        """All K reflect contexts advance with the same token from the aggregated distribution."""
+        cfg, policy = self.config, self.policy
+        colors = reflect[0].colors
+        batch = policy.build_inputs(reflect)
+        longest = max(len(policy.answer_ids(a)) for a in all_actions(colors))
+        tokens, _ = decode_aggregated(
+            policy.model, batch["input_ids"], batch["attention_mask"], torch.as_tensor(advantages),
+            n_base=min(cfg.n_base, len(reflect)), sigma=cfg.sigma, alpha1=cfg.alpha1, alpha2=cfg.alpha2,
+            gamma=cfg.gamma, max_new_tokens=longest,
+            allowed_tokens_fn=lambda ids: policy.allowed_next_tokens(colors, ids.tolist()),
+            pixel_values=batch["pixel_values"],
+        )
+        return policy.decode_action(tokens)
+
+    def _finish(self, action: str, info: dict[str, Any], obs: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+        """Fall back to the proposal when the decoded text is not a well-formed action."""
+        try:
+            parse_action(action, list(obs["colors"]))
+        except ActionParseError as error:
+            info["fallback"] = f"{error}; executing the proposal instead"
+            action = info["proposed"]
+        info["final"] = action
+        return action, info

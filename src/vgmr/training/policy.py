@@ -1,0 +1,94 @@
+"""VLM policy training (eq. 1): cross-entropy on the answer tokens of propose and reflect examples.
+
+Pre-training uses the expert demonstrations (propose examples). Post-training uses
+D ∪ D_1: the demonstrations plus the rollouts' propose rows and their reflect rows
+(ours: plan + Δd; ReflectVLM: plan + future image), each asking for a*_t.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch.utils.data import ConcatDataset, Dataset
+
+from vgmr.config import TrainConfig
+from vgmr.data import ImageDataset
+from vgmr.models import Context, VLMPolicy
+from vgmr.training.loop import FitResult, fit
+
+# Which columns each dataset kind needs to build a Context and its answer.
+KIND_COLUMNS = {
+    "demos": ("task", "goal_image", "image", "history", "expert_action"),
+    "propose": ("task", "goal_image", "image", "history", "expert_action"),
+    "reflect": ("task", "goal_image", "image", "history", "expert_action", "plan", "delta_d"),
+    "reflect_image": ("task", "goal_image", "image", "history", "expert_action", "plan", "future_image"),
+}
+
+
+def task_colors(task_json: str) -> list[str]:
+    return [piece["color"] for piece in json.loads(task_json)["pieces"]]
+
+
+class PolicyExamples(Dataset):
+    """(Context, answer) pairs from one stored dataset kind, images decoded on access."""
+
+    def __init__(self, source: str | Path, kind: str):
+        if kind not in KIND_COLUMNS:
+            raise ValueError(f"kind {kind!r} has no policy examples; allowed: {', '.join(KIND_COLUMNS)}")
+        self.rows = ImageDataset(source, kind, columns=KIND_COLUMNS[kind])
+        self.kind = kind
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, index: int) -> tuple[Context, str]:
+        row = self.rows[index]
+        context = Context(
+            goal_image=row["goal_image"], image=row["image"], history=list(row["history"]),
+            colors=task_colors(row["task"]), plan=row.get("plan"), delta_d=row.get("delta_d"),
+            future_image=row.get("future_image"),
+        )
+        return context, row["expert_action"]
+
+
+def examples(sources: Sequence[tuple[str | Path, str]]) -> Dataset:
+    """The union of (directory, kind) sources, e.g. D ∪ D_1 for post-training."""
+    return ConcatDataset([PolicyExamples(path, kind) for path, kind in sources])
+
+
+class PolicyObjective(torch.nn.Module):
+    """Eq. 1's cross-entropy as a module, so that accelerate wraps every forward pass."""
+
+    def __init__(self, policy: VLMPolicy):
+        super().__init__()
+        self.model = policy.model
+        self._policy = policy  # not a Module: kept out of the parameter tree
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        return self._policy.loss(batch)
+
+
+def train_policy(
+    policy: VLMPolicy,
+    dataset: Dataset,
+    config: TrainConfig,
+    out_dir: str | Path,
+    fingerprint: str,
+    seed: int = 0,
+    run_config: Any = None,
+) -> FitResult:
+    """Fit `policy` on (Context, answer) examples; its best checkpoint is `out_dir/best`."""
+
+    def collate(items: list[tuple[Context, str]]) -> dict[str, torch.Tensor]:
+        contexts, answers = zip(*items)
+        return policy.build_inputs(list(contexts), list(answers))
+
+    def load(path: Path) -> None:
+        policy.model.load_state_dict(VLMPolicy.from_pretrained(path, device=policy.device).model.state_dict())
+
+    return fit(PolicyObjective(policy), dataset, config, out_dir, collate, fingerprint,
+               save=policy.save_pretrained, load=load, seed=seed, run_config=run_config)

@@ -1,0 +1,100 @@
+"""The value-guided agent end to end on a tiny real VLM, with the simulator as dynamics."""
+
+import numpy as np
+import pytest
+import torch
+
+from vgmr.config import PlannerConfig, load_config
+from vgmr.env import AssemblyEnv, State, Task, parse_action
+from vgmr.models import Context, Proposal, Trigger, VLMPolicy
+from vgmr.models.dynamics import SimDynamics
+from vgmr.planner.agent import ValueGuidedAgent
+
+# Blue rests on red and was left inserted, so it blocks red: the right first move takes
+# blue out; picking red up first gets nowhere (red cannot go in while blue is in).
+TASK = Task.from_dict({
+    "pieces": [{"color": "red", "kind": "beam"}, {"color": "blue", "kind": "beam"}],
+    "dependencies": [["red", "blue"]],
+    "initial": {"red": "upright", "blue": "inserted"},
+})
+WRONG, RIGHT = "pick up red", "pick up blue"
+
+
+class PlantedPolicy(VLMPolicy):
+    """The real tiny VLM, except that the first proposal of an episode ranks the wrong move first."""
+
+    def propose(self, contexts, width=None):
+        if contexts[0].kind == "propose" and not contexts[0].history:
+            return [Proposal([WRONG, RIGHT][: width or 2], [-0.1, -2.0][: width or 2])]
+        return super().propose(contexts, width)
+
+
+@pytest.fixture(scope="module")
+def setting():
+    cfg = load_config("smoke")
+    env = AssemblyEnv(TASK, config=cfg.env)
+    obs, _ = env.reset(seed=0)
+    policy = PlantedPolicy(cfg.vlm, seed=0)
+    # Teach it to answer with the first action of the plan it reflects on, whatever the
+    # feedback: then only the aggregation, ranking paths by Δd, can pick the right one.
+    contexts = [
+        Context(obs["goal_image"], obs["image"], [], list(TASK.colors), plan=[plan], delta_d=delta)
+        for plan in (WRONG, RIGHT) for delta in (-1.0, 1.0)
+    ]
+    batch = policy.build_inputs(contexts, [c.plan[0] for c in contexts])
+    optimizer = torch.optim.AdamW(policy.model.parameters(), lr=3e-3)
+    policy.model.train()
+    torch.manual_seed(0)
+    for _ in range(60):
+        loss = policy.loss(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    policy.model.eval()
+    obs = {**obs, "colors": list(TASK.colors), "task": TASK, "state": env.get_state()}
+    return policy, env, obs
+
+
+ORACLE = PlannerConfig(num_paths=2, beam_width=1, horizon=1, n_base=1, value="oracle", use_trigger=False)
+
+
+def test_reflection_with_oracle_value_corrects_the_planted_proposal(setting):
+    policy, env, obs = setting
+    action, info = ValueGuidedAgent(policy, SimDynamics(env), ORACLE).act(obs, [])
+    assert info["proposed"] == WRONG and info["reflected"]
+    assert info["plans"] == [[WRONG], [RIGHT]] and info["advantages"] == [-1.0, 1.0]
+    assert action == RIGHT == info["final"]
+    assert set(info["seconds"]) == {"propose", "imagine", "critic", "decode"}
+
+
+@pytest.mark.parametrize("aggregation", ["best_of_n", "majority"])
+def test_post_hoc_aggregations_give_well_formed_actions(setting, aggregation):
+    policy, env, obs = setting
+    config = PlannerConfig(**{**ORACLE.__dict__, "aggregation": aggregation, "horizon": 2, "beam_width": 2})
+    action, info = ValueGuidedAgent(policy, SimDynamics(env), config).act(obs, [])
+    parse_action(action, TASK.colors)
+    assert all(len(plan) == 2 for plan in info["plans"])
+
+
+def test_a_confident_trigger_exits_early_with_the_proposal(setting):
+    policy, env, obs = setting
+    trigger = Trigger(load_config("smoke").trigger)
+    with torch.no_grad():
+        trigger.net[-1].bias.fill_(20.0)  # confidence ~1 whatever the hidden state
+    config = PlannerConfig(**{**ORACLE.__dict__, "use_trigger": True})
+    action, info = ValueGuidedAgent(policy, SimDynamics(env), config, trigger=trigger).act(obs, [])
+    assert action == WRONG and not info["reflected"] and info["confidence"] > 0.99
+
+
+def test_a_malformed_decoded_action_falls_back_to_the_proposal(setting, monkeypatch):
+    policy, env, obs = setting
+    monkeypatch.setattr(policy, "decode_action", lambda ids: "pick up magenta now")
+    action, info = ValueGuidedAgent(policy, SimDynamics(env), ORACLE).act(obs, [])
+    assert action == WRONG and "magenta" in info["fallback"]
+
+
+def test_imagined_paths_follow_the_true_states(setting):
+    policy, env, obs = setting
+    config = PlannerConfig(**{**ORACLE.__dict__, "horizon": 3})
+    _, info = ValueGuidedAgent(policy, SimDynamics(env), config).act(obs, [])
+    assert all(len(plan) == 3 for plan in info["plans"])
