@@ -182,6 +182,8 @@ class PlannerConfig:
     """how the K reflect contexts become one action: decode (eqs. 3-4), best_of_n, majority"""
     value: str = "critic"
     """Δd of each path from the learned critic, or "oracle": the simulator's true Δd"""
+    batched: bool = True
+    """imagine, propose and decode the K paths together (False: one by one, the speed baseline)"""
     mcts_simulations: int = 50
     """MCTS baseline: simulations per decision"""
     mcts_exploration: float = 1.0
@@ -270,6 +272,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         "dynamics.guidance_scale": 1.5,
         # Data: a few tasks, seconds to collect; two shards each, so resuming is exercised.
         "data.n_train_tasks": 4, "data.n_configs": 2, "data.n_rollout_tasks": 4, "data.shard_size": 2,
+        # Training: two short epochs per stage, enough to exercise resuming and early stopping.
+        "train_policy.batch_size": 8, "train_policy.max_epochs": 2,
+        "train_critic.batch_size": 8, "train_critic.max_epochs": 2,
+        "train_trigger.batch_size": 8, "train_trigger.max_epochs": 2,
+        "train_dynamics.batch_size": 8, "train_dynamics.max_epochs": 2,
+        "planner.horizon": 2, "planner.num_paths": 2, "planner.mcts_simulations": 4,
     },
     "default": {},
     "paper": {

@@ -98,3 +98,13 @@ def test_imagined_paths_follow_the_true_states(setting):
     config = PlannerConfig(**{**ORACLE.__dict__, "horizon": 3})
     _, info = ValueGuidedAgent(policy, SimDynamics(env), config).act(obs, [])
     assert all(len(plan) == 3 for plan in info["plans"])
+
+
+@pytest.mark.parametrize("aggregation", ["decode", "best_of_n"])
+def test_one_by_one_gives_the_same_step_as_batched(setting, aggregation):
+    policy, env, obs = setting
+    config = PlannerConfig(**{**ORACLE.__dict__, "horizon": 2, "beam_width": 2, "aggregation": aggregation})
+    batched = ValueGuidedAgent(policy, SimDynamics(env), config).act(obs, [])
+    single = ValueGuidedAgent(policy, SimDynamics(env), PlannerConfig(**{**config.__dict__, "batched": False})).act(obs, [])
+    assert single[0] == batched[0]
+    assert single[1]["plans"] == batched[1]["plans"] and single[1]["advantages"] == batched[1]["advantages"]

@@ -49,7 +49,9 @@ def run_episode(agent: Agent, task: Task, env_config: EnvConfig, reset_seed: int
     while not done:
         state = env.get_state()
         start = time.perf_counter()
-        action, info = agent.act({**obs, "colors": list(task.colors)}, list(history))
+        # "task" and "state" are the simulator's truth, for simulator dynamics, the oracle
+        # value and MCTS only; the VLM, the critic and the trigger see the images.
+        action, info = agent.act({**obs, "colors": list(task.colors), "task": task, "state": state}, list(history))
         decision_seconds += time.perf_counter() - start
         reflections += bool(info.get("reflected"))
         proposed = info.get("proposed", action)

@@ -24,7 +24,7 @@ from vgmr.config import PlannerConfig
 from vgmr.env import ActionParseError, Expert, all_actions, parse_action
 from vgmr.models import Context, Critic, Trigger, VLMPolicy
 from vgmr.models.dynamics import Dynamics, SimDynamics
-from vgmr.planner.decoding import decode_aggregated
+from vgmr.planner.decoding import decode_aggregated, decode_aggregated_unbatched
 from vgmr.planner.search import ImaginedPath, imagine_paths
 
 
@@ -69,7 +69,7 @@ class ValueGuidedAgent:
             raise ValueError("simulator dynamics and the oracle value need obs['task'] and obs['state']")
         with timed(seconds, "imagine"):
             paths = imagine_paths(self.policy, self.dynamics, context, proposal, self.config.num_paths,
-                                  self.config.beam_width, self.config.horizon, task, state)
+                                  self.config.beam_width, self.config.horizon, task, state, self.config.batched)
         with timed(seconds, "critic"):
             advantages = self._advantages(obs, paths)
         reflect = [
@@ -97,7 +97,10 @@ class ValueGuidedAgent:
     def _decide(self, reflect: list[Context], advantages: np.ndarray) -> str:
         if self.config.aggregation == "decode":
             return self._decode(reflect, advantages)
-        proposals = self.policy.propose(reflect, width=1)
+        if self.config.batched:
+            proposals = self.policy.propose(reflect, width=1)
+        else:
+            proposals = [self.policy.propose([c], width=1)[0] for c in reflect]
         answers = [(p.actions[0], p.log_probs[0]) for p in proposals]
         if self.config.aggregation == "best_of_n":
             return max(answers, key=lambda a: a[1])[0]
@@ -109,15 +112,21 @@ class ValueGuidedAgent:
         """All K reflect contexts advance with the same token from the aggregated distribution."""
         cfg, policy = self.config, self.policy
         colors = reflect[0].colors
-        batch = policy.build_inputs(reflect)
-        longest = max(len(policy.answer_ids(a)) for a in all_actions(colors))
-        tokens, _ = decode_aggregated(
-            policy.model, batch["input_ids"], batch["attention_mask"], torch.as_tensor(advantages),
-            n_base=min(cfg.n_base, len(reflect)), sigma=cfg.sigma, alpha1=cfg.alpha1, alpha2=cfg.alpha2,
-            gamma=cfg.gamma, max_new_tokens=longest,
+        settings = dict(
+            advantages=torch.as_tensor(advantages), n_base=min(cfg.n_base, len(reflect)), sigma=cfg.sigma,
+            alpha1=cfg.alpha1, alpha2=cfg.alpha2, gamma=cfg.gamma,
+            max_new_tokens=max(len(policy.answer_ids(a)) for a in all_actions(colors)),
             allowed_tokens_fn=lambda ids: policy.allowed_next_tokens(colors, ids.tolist()),
-            pixel_values=batch["pixel_values"],
         )
+        if not cfg.batched:
+            inputs = [policy.build_inputs([c]) for c in reflect]  # one unpadded row each
+            tokens = decode_aggregated_unbatched(
+                policy.model, [b["input_ids"][0] for b in inputs], eos_token_id=policy.tokenizer.eos_token_id,
+                context_kwargs=[{"pixel_values": b["pixel_values"]} for b in inputs], **settings)
+            return policy.decode_action(tokens)
+        batch = policy.build_inputs(reflect)
+        tokens, _ = decode_aggregated(policy.model, batch["input_ids"], batch["attention_mask"],
+                                      pixel_values=batch["pixel_values"], **settings)
         return policy.decode_action(tokens)
 
     def _finish(self, action: str, info: dict[str, Any], obs: dict[str, Any]) -> tuple[str, dict[str, Any]]:

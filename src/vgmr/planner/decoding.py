@@ -271,3 +271,49 @@ def decode_aggregated_sequential(
     probs = torch.stack(all_probs)  # (T, V)
     logprobs = torch.log(probs.gather(-1, generated[:, None]).squeeze(-1))  # (T,)
     return generated, logprobs, probs
+
+
+@torch.no_grad()
+def decode_aggregated_unbatched(
+    model,
+    contexts: Sequence[torch.LongTensor],
+    advantages,
+    n_base: int,
+    sigma: float,
+    alpha1: float,
+    alpha2: float,
+    gamma: float,
+    max_new_tokens: int,
+    eos_token_id: int,
+    allowed_tokens_fn: AllowedTokensFn | None = None,
+    context_kwargs: Sequence[dict] | None = None,
+) -> torch.LongTensor:
+    """`decode_aggregated` one context at a time, each with its own KV cache.
+
+    The same tokens as the batched path, computed by K forward passes of batch 1 per
+    step: the baseline that the speed benchmark compares batching with (unlike the
+    cache-free `decode_aggregated_sequential`, it does no more work than batching).
+    """
+    context_kwargs = context_kwargs or [{} for _ in contexts]
+    caches, logits = [], []
+    for ids, kwargs in zip(contexts, context_kwargs, strict=True):
+        out = model(input_ids=ids[None], use_cache=True, **kwargs)
+        caches.append(out.past_key_values)
+        logits.append(out.logits[0, -1])  # (V,)
+    generated = contexts[0].new_empty(0)  # (t,)
+    for _ in range(max_new_tokens):
+        f = torch.stack(logits).float()  # (K, V)
+        if allowed_tokens_fn is not None:
+            keep = torch.zeros(f.shape[-1], dtype=torch.bool)  # (V,)
+            keep[list(allowed_tokens_fn(generated))] = True
+            f = f.masked_fill(~keep, -math.inf)  # (K, V)
+        token = aggregate(f, advantages, n_base, sigma, alpha1, alpha2, gamma).argmax()  # ()
+        generated = torch.cat([generated, token[None]])  # (t + 1,)
+        if token.item() == eos_token_id:
+            break
+        for k, ids in enumerate(contexts):
+            length = ids.shape[0] + generated.shape[0]
+            out = model(input_ids=token.view(1, 1), past_key_values=caches[k], use_cache=True,
+                        position_ids=torch.tensor([[length - 1]]), cache_position=torch.tensor([length - 1]))
+            caches[k], logits[k] = out.past_key_values, out.logits[0, -1]
+    return generated

@@ -44,10 +44,14 @@ def next_state(task: Task, state: State, action: str) -> State:
 
 
 def _advance(paths: list[ImaginedPath], parents: list[np.ndarray], parent_states: list[State] | None,
-             dynamics: Dynamics, task: Task | None) -> None:
-    """Imagine the last action of every path in one batch; extend images (and states)."""
+             dynamics: Dynamics, task: Task | None, batched: bool) -> None:
+    """Imagine the last action of every path (in one batch); extend images (and states)."""
     actions = [path.actions[-1] for path in paths]
-    images = dynamics.imagine(np.stack(parents), actions, states=parent_states)  # (K, H, W, 3)
+    if batched:
+        images = dynamics.imagine(np.stack(parents), actions, states=parent_states)  # (K, H, W, 3)
+    else:
+        images = [dynamics.imagine(parent[None], [action], states=None if parent_states is None else [state])[0]
+                  for parent, action, state in zip(parents, actions, parent_states or [None] * len(paths))]
     for path, image in zip(paths, images):
         path.images.append(image)
     if parent_states is not None:
@@ -65,17 +69,25 @@ def imagine_paths(
     horizon: int,
     task: Task | None = None,
     state: State | None = None,
+    batched: bool = True,
 ) -> list[ImaginedPath]:
-    """K = min(num_paths, candidates) imagined paths of `horizon` steps from `context`."""
+    """K = min(num_paths, candidates) imagined paths of `horizon` steps from `context`.
+
+    `batched=False` makes one VLM and one dynamics call per path: the same search,
+    the baseline the speed benchmark compares batching with.
+    """
     paths = [ImaginedPath([a], lp) for a, lp in list(zip(proposal.actions, proposal.log_probs))[:num_paths]]
     states = None if state is None else [state] * len(paths)
-    _advance(paths, [context.image] * len(paths), states, dynamics, task)
+    _advance(paths, [context.image] * len(paths), states, dynamics, task, batched)
     for _ in range(horizon - 1):
         contexts = [
             Context(context.goal_image, path.images[-1], [*context.history, *path.actions], context.colors)
             for path in paths
         ]
-        proposals = policy.propose(contexts, width=beam_width)
+        if batched:
+            proposals = policy.propose(contexts, width=beam_width)
+        else:
+            proposals = [policy.propose([c], width=beam_width)[0] for c in contexts]
         candidates = [
             (path.log_prob + lp, i, action)
             for i, (path, prop) in enumerate(zip(paths, proposals))
@@ -88,5 +100,5 @@ def imagine_paths(
             for (score, _, action), p in zip(candidates[:num_paths], parents)
         ]
         states = None if state is None else [p.states[-1] for p in paths]
-        _advance(paths, [p.images[-1] for p in paths], states, dynamics, task)
+        _advance(paths, [p.images[-1] for p in paths], states, dynamics, task, batched)
     return paths

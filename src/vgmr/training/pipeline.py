@@ -1,0 +1,148 @@
+"""The training pipeline of a scale, stage by stage, under `results/<scale>/`.
+
+    demos      expert demonstrations (+ critic and dynamics rows)      data/demos
+    pretrain   VLM on the demos (BC)                                   checkpoints/pretrain
+    rollouts   Algorithm 1 with the pre-trained policy                 data/rollouts
+    posttrain  ours: D ∪ D_1 with propose + reflect (Δd) examples      checkpoints/posttrain
+    reflectvlm ReflectVLM: D ∪ D_1 with propose + future-image examples checkpoints/reflectvlm
+    critic     Δd from (I_t, I_{t+H}, I_g), demos + rollouts           checkpoints/critic
+    trigger    confidence of the post-trained policy's proposals       checkpoints/trigger
+    dynamics   diffusion next-frame model on all transitions           checkpoints/dynamics
+
+Every stage is skipped when its output is up to date (same fingerprint: its
+config sections and its inputs' fingerprints) and resumes when interrupted.
+A stage whose input is missing stops before training and names the path.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+from vgmr.agents import BCAgent
+from vgmr.config import Config
+from vgmr.data import DataError, check_params, collect_demos, collect_rollouts, load_manifest
+from vgmr.models import Critic, Trigger, VLMPolicy
+from vgmr.models.dynamics import DiffusionDynamics
+from vgmr.seeds import load_seeds
+from vgmr.training import components
+from vgmr.training.policy import examples, train_policy
+
+STAGES = ("demos", "pretrain", "rollouts", "posttrain", "reflectvlm", "critic", "trigger", "dynamics")
+
+
+def fingerprint(*parts) -> str:
+    """A short hash of JSON-able parts: what a stage's output depends on."""
+    text = json.dumps(parts, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+class Pipeline:
+    """The stages of one configuration; `run(stage)` makes that stage's output up to date."""
+
+    def __init__(self, config: Config, results: str | Path = "results"):
+        self.config = config
+        self.root = Path(results) / config.scale
+
+    # ---------------------------------------------------------------- paths and inputs
+    def data_dir(self, name: str) -> Path:
+        return self.root / "data" / name
+
+    def checkpoint(self, name: str) -> Path:
+        return self.root / "checkpoints" / name
+
+    def _data_fingerprint(self, name: str) -> str:
+        stage = self.data_dir(name)
+        try:
+            manifest = load_manifest(stage)
+            check_params(stage, image_size=self.config.env.image_size, level=self.config.env.level)
+        except DataError as error:
+            raise DataError(f"{error}\n(run `vgmr train {name}` first)") from None
+        return fingerprint(manifest["params"], manifest["rows"])
+
+    def _model_fingerprint(self, name: str) -> str:
+        done = self.checkpoint(name) / "done.json"
+        if not done.exists():
+            raise FileNotFoundError(f"{done} is missing: the {name} stage has not finished; run `vgmr train {name}`")
+        return json.loads(done.read_text())["fingerprint"]
+
+    def load_policy(self, name: str) -> VLMPolicy:
+        self._model_fingerprint(name)
+        return VLMPolicy.from_pretrained(self.checkpoint(name) / "best", config=self.config.vlm)
+
+    def run(self, stage: str) -> None:
+        if stage not in STAGES:
+            raise ValueError(f"unknown stage {stage!r}; allowed: {', '.join(STAGES)}")
+        getattr(self, f"_{stage}")()
+
+    # ---------------------------------------------------------------- stages
+    def _demos(self) -> None:
+        cfg, data, env = self.config, self.config.data, self.config.env
+        seeds = load_seeds("train")[: data.n_train_tasks]
+        collect_demos(seeds, data.n_configs, self.data_dir("demos"), level=env.level, image_size=env.image_size,
+                      history_len=data.history_len, horizon=data.horizon, shard_size=data.shard_size,
+                      failure_rate=data.demo_failure_rate, branch_rate=data.branch_rate,
+                      branch_failure_rate=data.branch_failure_rate, max_steps=env.max_steps, seed=cfg.seed)
+
+    def _pretrain(self) -> None:
+        cfg = self.config
+        demos = self.data_dir("demos")
+        key = fingerprint("pretrain", asdict(cfg.vlm), asdict(cfg.train_policy), cfg.seed, self._data_fingerprint("demos"))
+        train_policy(VLMPolicy(cfg.vlm, seed=cfg.seed), examples([(demos / "demos", "demos")]), cfg.train_policy,
+                     self.checkpoint("pretrain"), key, seed=cfg.seed, run_config=cfg)
+
+    def _rollouts(self) -> None:
+        cfg, data, env = self.config, self.config.data, self.config.env
+        policy_id = self._model_fingerprint("pretrain")
+        seeds = load_seeds("train")[: data.n_rollout_tasks]
+        collect_rollouts(BCAgent(self.load_policy("pretrain")), seeds, data.n_rollout_configs, self.data_dir("rollouts"),
+                         p_learner=data.p_learner, horizon=data.horizon, level=env.level, image_size=env.image_size,
+                         history_len=data.history_len, max_steps=env.max_steps, shard_size=data.shard_size,
+                         seed=cfg.seed, policy_id=policy_id)
+
+    def _post_train(self, name: str, reflect_kind: str) -> None:
+        """One round of post-training from the pre-trained weights on D ∪ D_1 (eq. 1)."""
+        cfg = self.config
+        demos, rollouts = self.data_dir("demos"), self.data_dir("rollouts")
+        key = fingerprint(name, asdict(cfg.vlm), asdict(cfg.train_policy), cfg.seed,
+                          self._data_fingerprint("demos"), self._data_fingerprint("rollouts"),
+                          self._model_fingerprint("pretrain"))
+        dataset = examples([(demos / "demos", "demos"), (rollouts / "propose", "propose"),
+                            (rollouts / reflect_kind, reflect_kind)])
+        train_policy(self.load_policy("pretrain"), dataset, cfg.train_policy, self.checkpoint(name), key,
+                     seed=cfg.seed, run_config=cfg)
+
+    def _posttrain(self) -> None:
+        self._post_train("posttrain", "reflect")
+
+    def _reflectvlm(self) -> None:
+        self._post_train("reflectvlm", "reflect_image")
+
+    def _critic(self) -> None:
+        cfg = self.config
+        key = fingerprint("critic", asdict(cfg.critic), asdict(cfg.train_critic), cfg.seed,
+                          self._data_fingerprint("demos"), self._data_fingerprint("rollouts"))
+        sources = [self.data_dir("demos") / "critic", self.data_dir("rollouts") / "critic"]
+        components.train_critic(Critic(cfg.critic, seed=cfg.seed), sources, cfg.train_critic,
+                                self.checkpoint("critic"), key, seed=cfg.seed, run_config=cfg)
+
+    def _trigger(self) -> None:
+        cfg = self.config
+        key = fingerprint("trigger", asdict(cfg.trigger), asdict(cfg.train_trigger), cfg.seed,
+                          self._data_fingerprint("rollouts"), self._model_fingerprint("posttrain"))
+        out = self.checkpoint("trigger")
+        if (out / "done.json").exists() and json.loads((out / "done.json").read_text())["fingerprint"] == key:
+            return  # the hidden states below are the expensive part: skip them too
+        hidden, labels, _ = components.trigger_examples(self.load_policy("posttrain"), self.data_dir("rollouts") / "propose")
+        components.train_trigger(Trigger(cfg.trigger, seed=cfg.seed), hidden, labels, cfg.train_trigger, out, key,
+                                 seed=cfg.seed, run_config=cfg)
+
+    def _dynamics(self) -> None:
+        cfg = self.config
+        key = fingerprint("dynamics", asdict(cfg.dynamics), asdict(cfg.train_dynamics), cfg.seed,
+                          self._data_fingerprint("demos"), self._data_fingerprint("rollouts"))
+        sources = [self.data_dir("demos") / "dynamics", self.data_dir("rollouts") / "dynamics"]
+        components.train_dynamics(DiffusionDynamics(cfg.dynamics, seed=cfg.seed), sources, cfg.train_dynamics,
+                                  self.checkpoint("dynamics"), key, seed=cfg.seed, run_config=cfg)

@@ -1,0 +1,45 @@
+"""The whole training pipeline at smoke scale: every stage runs, resumes and is skipped when up to date."""
+
+import json
+
+import pytest
+
+from vgmr.config import load_config
+from vgmr.data import DataError
+from vgmr.training.pipeline import STAGES, Pipeline
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    pipeline = Pipeline(load_config("smoke"), results=tmp_path_factory.mktemp("results"))
+    for stage in STAGES:
+        pipeline.run(stage)
+    return pipeline
+
+
+def test_every_stage_leaves_its_output_with_config_and_revision(trained):
+    for name in ("pretrain", "posttrain", "reflectvlm", "critic", "trigger", "dynamics"):
+        done = json.loads((trained.checkpoint(name) / "done.json").read_text())
+        assert done["config"]["scale"] == "smoke" and done["git_revision"]
+        assert (trained.checkpoint(name) / "best").is_dir() and (trained.checkpoint(name) / "metrics.csv").exists()
+    for name in ("demos", "rollouts"):
+        assert (trained.data_dir(name) / "manifest.json").exists()
+
+
+def test_a_second_run_skips_every_stage(trained):
+    outputs = sorted(p for p in trained.root.rglob("*") if p.is_file())
+    stamps = {p: p.stat().st_mtime_ns for p in outputs}
+    for stage in STAGES:
+        trained.run(stage)
+    assert sorted(p for p in trained.root.rglob("*") if p.is_file()) == outputs
+    assert {p: p.stat().st_mtime_ns for p in outputs} == stamps  # nothing rewritten
+
+
+def test_a_stage_with_missing_input_names_the_file(tmp_path):
+    pipeline = Pipeline(load_config("smoke"), results=tmp_path)
+    with pytest.raises(DataError, match="manifest"):
+        pipeline.run("pretrain")
+    with pytest.raises(FileNotFoundError, match="pretrain/done.json"):
+        pipeline.run("rollouts")
+    with pytest.raises(ValueError, match="unknown stage 'fly'"):
+        pipeline.run("fly")
