@@ -68,41 +68,80 @@ def gallery(args: argparse.Namespace) -> int:
 
 
 def collect(args: argparse.Namespace) -> int:
-    """Collect the expert demonstrations (or, later, the policy rollouts) of `--scale`."""
-    from vgmr.config import load_config
-    from vgmr.data import collect_demos
-    from vgmr.seeds import load_seeds
+    """Collect the expert demonstrations, or the rollouts of the pre-trained policy, of `--scale`."""
+    from vgmr.training.pipeline import Pipeline
 
+    config = _load_config(args)
+    if args.what == "rollouts":
+        return _run_stages(config, args.results, ["rollouts"])
+    pipeline = Pipeline(config, args.results)
+    out = pipeline.data_dir("demos")
     try:
-        config = load_config(args.scale, **dict(_override(item) for item in args.set))
+        manifest = pipeline.collect_demos(max_shards=args.max_shards)
     except ValueError as error:
         raise SystemExit(f"vgmr collect: {error}") from None
-    data, env = config.data, config.env
-    root = Path(args.results) / config.scale
-    if args.what == "rollouts":
-        checkpoint = root / "checkpoints" / "pretrain"
-        if not checkpoint.is_dir():
-            raise SystemExit(f"vgmr collect --what rollouts: no pre-trained policy at {checkpoint}; "
-                             "pre-train the VLM on the demos first")
-        raise SystemExit(f"vgmr collect --what rollouts: found {checkpoint}, but loading a policy checkpoint for "
-                         "rollouts is not wired yet (it lands with the training stage)")
-    seeds = load_seeds("train")
-    if data.n_train_tasks > len(seeds):
-        raise SystemExit(f"data.n_train_tasks={data.n_train_tasks}; allowed: at most {len(seeds)}, "
-                         "the seeds in seeds/train.txt")
-    out = root / "data" / "demos"
-    manifest = collect_demos(
-        seeds[:data.n_train_tasks], data.n_configs, out, level=env.level, image_size=env.image_size,
-        history_len=data.history_len, horizon=data.horizon, shard_size=data.shard_size,
-        failure_rate=data.demo_failure_rate, branch_rate=data.branch_rate,
-        branch_failure_rate=data.branch_failure_rate, max_steps=env.max_steps, seed=config.seed,
-        max_shards=args.max_shards,
-    )
     if manifest is None:
         print(f"stopped after {args.max_shards} new shards; run the same command again to resume ({out})")
         return 0
     rows = ", ".join(f"{kind} {count}" for kind, count in manifest["rows"].items())
-    print(f"{out}: {data.n_train_tasks} tasks x {data.n_configs} configurations; rows: {rows}")
+    print(f"{out}: {config.data.n_train_tasks} tasks x {config.data.n_configs} configurations; rows: {rows}")
+    return 0
+
+
+def _load_config(args: argparse.Namespace):
+    from vgmr.config import load_config
+
+    try:
+        return load_config(args.scale, **dict(_override(item) for item in args.set))
+    except ValueError as error:
+        raise SystemExit(f"vgmr {args.command}: {error}") from None
+
+
+def _run_stages(config, results: str, stages: list[str]) -> int:
+    """Run pipeline stages; a missing or mismatched input stops with the file and the problem."""
+    from vgmr.data import DataError
+    from vgmr.training.pipeline import Pipeline
+
+    pipeline = Pipeline(config, results)
+    for stage in stages:
+        print(f"[{config.scale}] stage {stage}", flush=True)
+        try:
+            pipeline.run(stage)
+        except (DataError, FileNotFoundError) as error:
+            raise SystemExit(f"vgmr: stage {stage} cannot start: {error}") from None
+    return 0
+
+
+def train(args: argparse.Namespace) -> int:
+    """Make the named training stages (or all of them, in order) up to date."""
+    from vgmr.training.pipeline import STAGES
+
+    stages = list(STAGES) if args.stage == "all" else [args.stage]
+    return _run_stages(_load_config(args), args.results, stages)
+
+
+def evaluate(args: argparse.Namespace) -> int:
+    """Run one method on the listed task seeds; rows go to --out (finished episodes are skipped)."""
+    from accelerate import PartialState
+
+    from vgmr.agents.factory import build_agent
+    from vgmr.evaluation.harness import evaluate as run_evaluation
+    from vgmr.seeds import load_seeds
+    from vgmr.training.pipeline import Pipeline
+
+    config = _load_config(args)
+    pipeline = Pipeline(config, args.results)
+    state = PartialState()  # under `accelerate launch`, each process takes every n-th episode
+    out = Path(args.out)
+    if state.num_processes > 1:
+        out = out.with_name(f"{out.stem}.part{state.process_index}{out.suffix}")
+    try:
+        run_evaluation(lambda: build_agent(args.method, args.dynamics, pipeline, seed=config.seed), args.method,
+                       args.dynamics, load_seeds(args.task_seeds), args.configs, out, config.env,
+                       shard=(state.process_index, state.num_processes))
+    except (ValueError, FileNotFoundError) as error:
+        raise SystemExit(f"vgmr eval: {error}") from None
+    print(f"episodes of {args.method}/{args.dynamics} in {out}")
     return 0
 
 
@@ -144,7 +183,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--results", default="results", help="results root; data go to <results>/<scale>/data/")
     p.add_argument("--max-shards", type=int, default=None, help="stop after this many new shards (resume later)")
     p.set_defaults(run=collect)
+    p = commands.add_parser("train", help="make training stages up to date under results/<scale>/ (resumes)")
+    p.add_argument("stage", help="demos, pretrain, rollouts, posttrain, reflectvlm, critic, trigger, dynamics or all")
+    _common(p)
+    p.set_defaults(run=train)
+    p = commands.add_parser("eval", help="evaluate a method on task seeds; one CSV row per episode (resumes)")
+    p.add_argument("--method", required=True, help="random, zero_shot, mcts, bc, reflectvlm, ours, ours_oracle, "
+                   "ours_single_path, ours_best_of_n, ours_majority, ours_w1, ours_always_reflect")
+    p.add_argument("--dynamics", default="none", help="sim or diffusion, for methods that imagine")
+    p.add_argument("--task-seeds", default="eval", help="seed file (or train / eval for seeds/<name>.txt)")
+    p.add_argument("--configs", type=int, default=1, help="initial configurations 0..N-1 per task (paper: 5)")
+    p.add_argument("--out", required=True, help="episode CSV to append to")
+    _common(p)
+    p.set_defaults(run=evaluate)
     return parser
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scale", default="default", help="configuration preset: smoke, default or paper")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION__FIELD=VALUE",
+                   help="configuration override, repeatable (e.g. planner__num_paths=8)")
+    p.add_argument("--results", default="results", help="results root (<results>/<scale>/...)")
 
 
 def main(argv: list[str] | None = None) -> int:

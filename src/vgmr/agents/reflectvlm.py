@@ -28,6 +28,8 @@ class ReflectVLMAgent:
         with timed(seconds, "propose"):
             proposal = self.policy.propose([context], width=1)[0]
         task, state = (obs["task"], obs["state"]) if self.needs_state else (None, None)
+        if self.needs_state:
+            self.dynamics.bind(task)
         with timed(seconds, "imagine"):
             (path,) = imagine_paths(self.policy, self.dynamics, context, proposal, 1, 1, self.horizon, task, state)
         reflect = Context(context.goal_image, context.image, context.history, context.colors,

@@ -19,7 +19,7 @@ from vgmr.env.actions import COLORS
 from vgmr.models import Context, DiffusionDynamics, VLMPolicy
 
 
-def _median_seconds(work: Callable[[], object], repeats: int) -> float:
+def median_seconds(work: Callable[[], object], repeats: int) -> float:
     work()  # warm-up: first calls allocate and pick kernels
     times = []
     for _ in range(repeats):
@@ -38,13 +38,13 @@ def run(repeats: int = 3, contexts: int = 4) -> list[tuple[str, float, str]]:
              for i in range(contexts)]
     policy = VLMPolicy(config.vlm, seed=config.seed)
     width = config.vlm.num_candidates
-    one = _median_seconds(lambda: policy.propose(batch[:1]), repeats)
-    many = _median_seconds(lambda: policy.propose(batch), repeats)
+    one = median_seconds(lambda: policy.propose(batch[:1]), repeats)
+    many = median_seconds(lambda: policy.propose(batch), repeats)
 
     dynamics = DiffusionDynamics(config.dynamics, seed=config.seed)
     actions = ["pick up red"] * contexts
     generator = torch.Generator().manual_seed(config.seed)
-    imagine = _median_seconds(lambda: dynamics.imagine(images[:contexts], actions, generator=generator), repeats)
+    imagine = median_seconds(lambda: dynamics.imagine(images[:contexts], actions, generator=generator), repeats)
     steps = config.dynamics.num_inference_steps
     return [
         (f"VLM propose, 1 context, W={width}, {size}px", 1000 * one, "ms"),

@@ -49,8 +49,19 @@ class SimDynamics:
     An invalid action leaves the state (and the image) unchanged, as in the env.
     """
 
-    def __init__(self, env: Any):
+    def __init__(self, env: Any = None, image_size: int = 96):
         self.env = env
+        self.image_size = env.image_size if env is not None else image_size
+
+    def bind(self, task: Any) -> None:
+        """Simulate `task` from now on (an evaluation moves from task to task)."""
+        if self.env is not None and self.env.task == task:
+            return
+        from vgmr.env import AssemblyEnv  # MuJoCo loads only when simulating
+
+        if self.env is not None:
+            self.env.close()
+        self.env = AssemblyEnv(task, image_size=self.image_size)
 
     def transition(self, states: Sequence[Any], actions: Sequence[str]) -> list[Any]:
         """The state after each action, as `env.step` would give with ε = 0."""

@@ -67,6 +67,8 @@ class ValueGuidedAgent:
         task, state = (obs.get("task"), obs.get("state")) if self.needs_state else (None, None)
         if self.needs_state and (task is None or state is None):
             raise ValueError("simulator dynamics and the oracle value need obs['task'] and obs['state']")
+        if isinstance(self.dynamics, SimDynamics):
+            self.dynamics.bind(task)
         with timed(seconds, "imagine"):
             paths = imagine_paths(self.policy, self.dynamics, context, proposal, self.config.num_paths,
                                   self.config.beam_width, self.config.horizon, task, state, self.config.batched)

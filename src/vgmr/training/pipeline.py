@@ -79,12 +79,21 @@ class Pipeline:
 
     # ---------------------------------------------------------------- stages
     def _demos(self) -> None:
+        self.collect_demos()
+
+    def collect_demos(self, max_shards: int | None = None) -> dict | None:
+        """Expert demonstrations of the first `data.n_train_tasks` train seeds; the manifest,
+        or None when `max_shards` new shards stopped it early (a rerun resumes)."""
         cfg, data, env = self.config, self.config.data, self.config.env
-        seeds = load_seeds("train")[: data.n_train_tasks]
-        collect_demos(seeds, data.n_configs, self.data_dir("demos"), level=env.level, image_size=env.image_size,
-                      history_len=data.history_len, horizon=data.horizon, shard_size=data.shard_size,
-                      failure_rate=data.demo_failure_rate, branch_rate=data.branch_rate,
-                      branch_failure_rate=data.branch_failure_rate, max_steps=env.max_steps, seed=cfg.seed)
+        seeds = load_seeds("train")
+        if data.n_train_tasks > len(seeds):
+            raise ValueError(f"data.n_train_tasks={data.n_train_tasks}; allowed: at most {len(seeds)}, "
+                             "the seeds in seeds/train.txt")
+        return collect_demos(seeds[: data.n_train_tasks], data.n_configs, self.data_dir("demos"), level=env.level,
+                             image_size=env.image_size, history_len=data.history_len, horizon=data.horizon,
+                             shard_size=data.shard_size, failure_rate=data.demo_failure_rate,
+                             branch_rate=data.branch_rate, branch_failure_rate=data.branch_failure_rate,
+                             max_steps=env.max_steps, seed=cfg.seed, max_shards=max_shards)
 
     def _pretrain(self) -> None:
         cfg = self.config

@@ -1,0 +1,78 @@
+"""Method names of the paper's figures -> agents built from a pipeline's checkpoints.
+
+| method                | policy     | what it does                                               |
+|-----------------------|------------|------------------------------------------------------------|
+| random                | -          | uniformly random well-formed actions (the floor)           |
+| zero_shot             | -          | a chat model over an OpenAI-compatible endpoint            |
+| mcts                  | pretrain   | VLM-prior MCTS, value from the simulator's expert distance |
+| bc                    | pretrain   | the top proposal, no reflection                            |
+| reflectvlm            | reflectvlm | one greedy imagined future image in the reflect prompt     |
+| ours                  | posttrain  | trigger, K imagined paths, critic Δd, aggregated decoding  |
+| ours_oracle           | posttrain  | ours with the simulator's true Δd                          |
+| ours_single_path      | posttrain  | ours with K = 1                                            |
+| ours_best_of_n        | posttrain  | ours, the K answers merged by probability score            |
+| ours_majority         | posttrain  | ours, the K answers merged by majority vote                |
+| ours_w1               | posttrain  | ours with beam width W = 1                                 |
+| ours_always_reflect   | posttrain  | ours with the trigger off                                  |
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from vgmr.agents.base import Agent, RandomAgent
+from vgmr.agents.bc import BCAgent
+from vgmr.agents.mcts import MCTSAgent
+from vgmr.agents.reflectvlm import ReflectVLMAgent
+from vgmr.agents.zero_shot import ZeroShotAgent
+from vgmr.models import Critic, Trigger
+from vgmr.models.dynamics import DiffusionDynamics, SimDynamics
+from vgmr.planner.agent import ValueGuidedAgent
+from vgmr.training.pipeline import Pipeline
+
+# Each ablation of ours as its change to the planner configuration.
+OURS = {
+    "ours": {},
+    "ours_oracle": {"value": "oracle"},
+    "ours_single_path": {"num_paths": 1},
+    "ours_best_of_n": {"aggregation": "best_of_n"},
+    "ours_majority": {"aggregation": "majority"},
+    "ours_w1": {"beam_width": 1},
+    "ours_always_reflect": {"use_trigger": False},
+}
+METHODS = ("random", "zero_shot", "mcts", "bc", "reflectvlm", *OURS)
+DYNAMICS = ("sim", "diffusion")
+USES_DYNAMICS = ("reflectvlm", *OURS)
+
+
+def build_agent(method: str, dynamics: str, pipeline: Pipeline, seed: int = 0) -> Agent:
+    """The agent of `method` (with `dynamics` where it imagines) from `pipeline`'s checkpoints."""
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; allowed: {', '.join(METHODS)}")
+    if method in USES_DYNAMICS and dynamics not in DYNAMICS:
+        raise ValueError(f"method {method!r} needs --dynamics; allowed: {', '.join(DYNAMICS)}")
+    config = pipeline.config
+    if method == "random":
+        return RandomAgent(seed)
+    if method == "zero_shot":
+        return ZeroShotAgent(config.zero_shot)
+    if method in ("mcts", "bc"):
+        policy = pipeline.load_policy("pretrain")
+        if method == "bc":
+            return BCAgent(policy)
+        return MCTSAgent(policy, config.planner.mcts_simulations, config.planner.mcts_exploration,
+                         top_k=config.vlm.num_candidates)
+    model = _dynamics(dynamics, pipeline)
+    if method == "reflectvlm":
+        return ReflectVLMAgent(pipeline.load_policy("reflectvlm"), model, config.planner.horizon)
+    planner = dataclasses.replace(config.planner, **OURS[method])
+    critic = Critic.from_pretrained(pipeline.checkpoint("critic") / "best") if planner.value == "critic" else None
+    trigger = Trigger.from_pretrained(pipeline.checkpoint("trigger") / "best") if planner.use_trigger else None
+    return ValueGuidedAgent(pipeline.load_policy("posttrain"), model, planner, critic=critic, trigger=trigger,
+                            trigger_threshold=config.trigger.threshold)
+
+
+def _dynamics(kind: str, pipeline: Pipeline):
+    if kind == "sim":
+        return SimDynamics(image_size=pipeline.config.env.image_size)
+    return DiffusionDynamics.from_pretrained(pipeline.checkpoint("dynamics") / "best")

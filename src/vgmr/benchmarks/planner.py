@@ -1,0 +1,42 @@
+"""Time per reflective step for K = 1, 4, 8 paths, batched versus one path at a time.
+
+Default sizes, untrained weights (latency does not depend on them), diffusion
+dynamics and critic value, trigger off so that every step reflects; the median of
+a few `act` calls after a warm-up.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from vgmr.benchmarks.models import median_seconds
+from vgmr.config import load_config
+from vgmr.env import AssemblyEnv, generate_task
+from vgmr.models import Critic, DiffusionDynamics, VLMPolicy
+from vgmr.planner.agent import ValueGuidedAgent
+
+
+def run(repeats: int = 3, paths: tuple[int, ...] = (1, 4, 8)) -> list[tuple[str, float, str]]:
+    config = load_config("default")
+    task = generate_task(0)
+    env = AssemblyEnv(task, config=config.env)
+    obs, _ = env.reset(seed=0)
+    obs = {**obs, "colors": list(task.colors)}
+    policy = VLMPolicy(config.vlm, seed=config.seed)
+    dynamics = DiffusionDynamics(config.dynamics, seed=config.seed)
+    critic = Critic(config.critic, seed=config.seed)
+    rows = []
+    for k in paths:
+        seconds = {}
+        for batched in (True, False):
+            planner = dataclasses.replace(config.planner, num_paths=k, use_trigger=False, batched=batched)
+            agent = ValueGuidedAgent(policy, dynamics, planner, critic=critic)
+            seconds[batched] = median_seconds(lambda: agent.act(obs, []), repeats)
+        h, w = config.planner.horizon, config.planner.beam_width
+        rows += [
+            (f"reflective step, K={k} paths (H={h}, W={w}), batched", seconds[True], "s"),
+            (f"reflective step, K={k} paths (H={h}, W={w}), one path at a time", seconds[False], "s"),
+            (f"batching speed-up at K={k}", seconds[False] / seconds[True], "x"),
+        ]
+    env.close()
+    return rows
