@@ -11,7 +11,7 @@ export PYOPENGL_PLATFORM ?= egl
 export HF_HUB_OFFLINE := 1
 export TOKENIZERS_PARALLELISM := false
 
-.PHONY: venv test bench play reproduce clean-venv
+.PHONY: venv test bench train play reproduce clean-venv
 
 venv: $(STAMP)
 
@@ -27,6 +27,10 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python -m vgmr.bench
+
+# Every training stage of SCALE (default: default), each skipped when up to date.
+train: $(STAMP)
+	$(BIN)/vgmr train all --scale $(SCALE)
 
 play: $(STAMP)
 	$(BIN)/vgmr play --seed 0 --out play
