@@ -86,11 +86,23 @@ def test_a_confident_trigger_exits_early_with_the_proposal(setting):
     assert action == WRONG and not info["reflected"] and info["confidence"] > 0.99
 
 
-def test_a_malformed_decoded_action_falls_back_to_the_proposal(setting, monkeypatch):
+@pytest.mark.parametrize("malformed", ["pick up", "pick up magenta", "pick up blue now", ""])
+def test_a_malformed_decoded_action_falls_back_to_the_proposal(setting, monkeypatch, malformed):
     policy, env, obs = setting
-    monkeypatch.setattr(policy, "decode_action", lambda ids: "pick up magenta now")
+    monkeypatch.setattr(policy, "decode_action", lambda ids: malformed)
     action, info = ValueGuidedAgent(policy, SimDynamics(env), ORACLE).act(obs, [])
-    assert action == WRONG and "magenta" in info["fallback"]
+    assert action == WRONG == info["final"] and "executing the proposal instead" in info["fallback"]
+
+
+def test_an_episode_with_malformed_outputs_runs_to_the_end(setting, monkeypatch):
+    from vgmr.config import EnvConfig
+    from vgmr.evaluation.harness import run_episode
+
+    policy, env, _ = setting
+    monkeypatch.setattr(policy, "decode_action", lambda ids: "insert the red one please")
+    agent = ValueGuidedAgent(policy, SimDynamics(env), ORACLE)
+    row = run_episode(agent, TASK, EnvConfig(image_size=64, max_steps=4))
+    assert row["steps"] == 4 and row["fallbacks"] == 4
 
 
 def test_imagined_paths_follow_the_true_states(setting):

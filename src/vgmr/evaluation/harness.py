@@ -1,7 +1,8 @@
 """Closed-loop evaluation: an agent on task seeds × initial configurations, one CSV row an episode.
 
 Each row: method, dynamics, task_seed, config, success, steps, sec_per_step (the
-agent's decision time, as in the paper's Fig. 4a), reflections, and `revisions`:
+agent's decision time, as in the paper's Fig. 4a), reflections, invalid actions,
+fallbacks (steps where the agent's output was malformed and it fell back), and `revisions`:
 JSON of every step where reflection changed the proposal, with the true one-step
 advantage d(s) - d(s') of the proposed and of the final action from the simulator.
 The CSV is appended episode by episode, so an interrupted run loses at most the
@@ -26,7 +27,7 @@ from vgmr.env.rules import transition
 
 COLUMNS = (
     "method", "dynamics", "task_seed", "config", "success", "steps", "sec_per_step",
-    "reflections", "invalid_actions", "revisions",
+    "reflections", "invalid_actions", "fallbacks", "revisions",
 )
 
 
@@ -44,7 +45,7 @@ def run_episode(agent: Agent, task: Task, env_config: EnvConfig, reset_seed: int
     env = AssemblyEnv(task, config=env_config)
     obs, _ = env.reset(seed=reset_seed)
     history: list[str] = []
-    decision_seconds, reflections, invalid, revisions = 0.0, 0, 0, []
+    decision_seconds, reflections, invalid, fallbacks, revisions = 0.0, 0, 0, 0, []
     done = False
     while not done:
         state = env.get_state()
@@ -54,6 +55,7 @@ def run_episode(agent: Agent, task: Task, env_config: EnvConfig, reset_seed: int
         action, info = agent.act({**obs, "colors": list(task.colors), "task": task, "state": state}, list(history))
         decision_seconds += time.perf_counter() - start
         reflections += bool(info.get("reflected"))
+        fallbacks += "fallback" in info
         proposed = info.get("proposed", action)
         if info.get("reflected") and proposed != action:
             revisions.append({
@@ -69,7 +71,8 @@ def run_episode(agent: Agent, task: Task, env_config: EnvConfig, reset_seed: int
     steps = len(history)
     return {
         "success": int(env.is_success()), "steps": steps, "sec_per_step": decision_seconds / steps,
-        "reflections": reflections, "invalid_actions": invalid, "revisions": json.dumps(revisions),
+        "reflections": reflections, "invalid_actions": invalid, "fallbacks": fallbacks,
+        "revisions": json.dumps(revisions),
     }
 
 
