@@ -228,6 +228,15 @@ def decode_aggregated(
     return tokens, logprobs
 
 
+def _constrain(f: torch.Tensor, allowed_tokens_fn: AllowedTokensFn | None, generated: torch.Tensor) -> torch.Tensor:
+    """Set the scores (K, V) of tokens the constraint forbids after `generated` to -inf."""
+    if allowed_tokens_fn is None:
+        return f
+    keep = torch.zeros(f.shape[-1], dtype=torch.bool)  # (V,)
+    keep[list(allowed_tokens_fn(generated))] = True
+    return f.masked_fill(~keep, -math.inf)  # (K, V)
+
+
 @torch.no_grad()
 def decode_aggregated_sequential(
     model,
@@ -260,11 +269,7 @@ def decode_aggregated_sequential(
             model(input_ids=torch.cat([c, generated])[None], **kw).logits[0, -1]  # (V,)
             for c, kw in zip(contexts, context_kwargs, strict=True)
         ]
-        f = torch.stack(rows).float()  # (K, V) float32, as `generate` casts logits
-        if allowed_tokens_fn is not None:
-            keep = torch.zeros(f.shape[-1], dtype=torch.bool)  # (V,)
-            keep[list(allowed_tokens_fn(generated))] = True
-            f = f.masked_fill(~keep, -math.inf)  # (K, V)
+        f = _constrain(torch.stack(rows).float(), allowed_tokens_fn, generated)  # (K, V), float32 as in generate
         probs = aggregate(f, advantages, n_base, sigma, alpha1, alpha2, gamma)  # (V,)
         all_probs.append(probs)
         generated = torch.cat([generated, probs.argmax()[None]])  # (t + 1,)
@@ -302,11 +307,7 @@ def decode_aggregated_unbatched(
         logits.append(out.logits[0, -1])  # (V,)
     generated = contexts[0].new_empty(0)  # (t,)
     for _ in range(max_new_tokens):
-        f = torch.stack(logits).float()  # (K, V)
-        if allowed_tokens_fn is not None:
-            keep = torch.zeros(f.shape[-1], dtype=torch.bool)  # (V,)
-            keep[list(allowed_tokens_fn(generated))] = True
-            f = f.masked_fill(~keep, -math.inf)  # (K, V)
+        f = _constrain(torch.stack(logits).float(), allowed_tokens_fn, generated)  # (K, V)
         token = aggregate(f, advantages, n_base, sigma, alpha1, alpha2, gamma).argmax()  # ()
         generated = torch.cat([generated, token[None]])  # (t + 1,)
         if token.item() == eos_token_id:
