@@ -60,3 +60,16 @@ def test_a_foreign_csv_is_refused(tmp_path):
     out.write_text("a,b\n1,2\n")
     with pytest.raises(ValueError, match="missing columns"):
         evaluate(lambda: RandomAgent(), "random", "none", [0], 1, out, ENV)
+
+
+class OracleAgent:
+    """Acts as the expert through the simulator's state (to check the harness's counts)."""
+
+    def act(self, obs, history):
+        action = Expert(obs["task"]).act(obs["state"])
+        return action, {"proposed": action}
+
+
+def test_an_expert_episode_is_all_optimal_steps_from_the_proposal():
+    row = run_episode(OracleAgent(), generate_task(4), ENV)
+    assert row["success"] == 1 and row["optimal_steps"] == row["steps"] == row["optimal_from_proposal"]

@@ -14,6 +14,7 @@
 | ours_majority         | posttrain  | ours, the K answers merged by majority vote                |
 | ours_w1               | posttrain  | ours with beam width W = 1                                 |
 | ours_always_reflect   | posttrain  | ours with the trigger off                                  |
+| ours_proposal_only    | posttrain  | the post-trained proposal alone (Fig. 2b's comparison)     |
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ OURS = {
     "ours_w1": {"beam_width": 1},
     "ours_always_reflect": {"use_trigger": False},
 }
-METHODS = ("random", "zero_shot", "mcts", "bc", "reflectvlm", *OURS)
+METHODS = ("random", "zero_shot", "mcts", "bc", "reflectvlm", *OURS, "ours_proposal_only")
 DYNAMICS = ("sim", "diffusion")
 USES_DYNAMICS = ("reflectvlm", *OURS)
 
@@ -62,6 +63,8 @@ def build_agent(method: str, dynamics: str, pipeline: Pipeline, seed: int = 0) -
             return BCAgent(policy)
         return MCTSAgent(policy, config.planner.mcts_simulations, config.planner.mcts_exploration,
                          top_k=config.vlm.num_candidates)
+    if method == "ours_proposal_only":
+        return BCAgent(pipeline.load_policy("posttrain"))
     model = _dynamics(dynamics, pipeline)
     if method == "reflectvlm":
         return ReflectVLMAgent(pipeline.load_policy("reflectvlm"), model, config.planner.horizon)

@@ -2,7 +2,9 @@
 
 Each row: method, dynamics, task_seed, config, success, steps, sec_per_step (the
 agent's decision time, as in the paper's Fig. 4a), reflections, invalid actions,
-fallbacks (steps where the agent's output was malformed and it fell back), and `revisions`:
+fallbacks (steps where the agent's output was malformed and it fell back),
+optimal steps (the action brought the goal one step closer) and how many of them
+the proposal already gave (Fig. 2b), and `revisions`:
 JSON of every step where reflection changed the proposal, with the true one-step
 advantage d(s) - d(s') of the proposed and of the final action from the simulator.
 The CSV is appended episode by episode, so an interrupted run loses at most the
@@ -27,7 +29,7 @@ from vgmr.env.rules import transition
 
 COLUMNS = (
     "method", "dynamics", "task_seed", "config", "success", "steps", "sec_per_step",
-    "reflections", "invalid_actions", "fallbacks", "revisions",
+    "reflections", "invalid_actions", "fallbacks", "optimal_steps", "optimal_from_proposal", "revisions",
 )
 
 
@@ -46,6 +48,7 @@ def run_episode(agent: Agent, task: Task, env_config: EnvConfig, reset_seed: int
     obs, _ = env.reset(seed=reset_seed)
     history: list[str] = []
     decision_seconds, reflections, invalid, fallbacks, revisions = 0.0, 0, 0, 0, []
+    optimal, optimal_from_proposal = 0, 0
     done = False
     while not done:
         state = env.get_state()
@@ -57,11 +60,15 @@ def run_episode(agent: Agent, task: Task, env_config: EnvConfig, reset_seed: int
         reflections += bool(info.get("reflected"))
         fallbacks += "fallback" in info
         proposed = info.get("proposed", action)
+        advantage = one_step_advantage(task, env.expert, state, action)
+        # An action that brings the goal one step closer is on an optimal plan (d is optimal).
+        optimal += advantage == 1
+        optimal_from_proposal += advantage == 1 and action == proposed
         if info.get("reflected") and proposed != action:
             revisions.append({
                 "step": len(history), "proposed": proposed, "final": action,
                 "advantage_proposed": one_step_advantage(task, env.expert, state, proposed),
-                "advantage_final": one_step_advantage(task, env.expert, state, action),
+                "advantage_final": advantage,
             })
         obs, _, terminated, truncated, step_info = env.step(action)
         invalid += not step_info["valid"]
@@ -72,6 +79,7 @@ def run_episode(agent: Agent, task: Task, env_config: EnvConfig, reset_seed: int
     return {
         "success": int(env.is_success()), "steps": steps, "sec_per_step": decision_seconds / steps,
         "reflections": reflections, "invalid_actions": invalid, "fallbacks": fallbacks,
+        "optimal_steps": optimal, "optimal_from_proposal": optimal_from_proposal,
         "revisions": json.dumps(revisions),
     }
 

@@ -1,0 +1,75 @@
+"""The paper's experiments as method runs: episodes per (method, dynamics) and their summary.
+
+Episodes go to `results/<scale>/episodes/<method>_<dynamics>.csv` (resumable, see
+`harness`); `summary.csv` beside them has one row per method x dynamics, and
+`run.json` the resolved config and git revision of the run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import pandas as pd
+
+from vgmr.agents.factory import USES_DYNAMICS, build_agent
+from vgmr.evaluation.harness import evaluate
+from vgmr.evaluation.summary import summarize_files
+from vgmr.provenance import run_info, write_json_atomic
+from vgmr.training.pipeline import Pipeline
+
+# The paper's numbers (%, Fig. 3 success; Fig. 4a seconds per step; Fig. 4b success).
+PAPER_SUCCESS = {
+    ("zero_shot", "none"): 15.0, ("mcts", "none"): 24.0, ("bc", "none"): 47.8,
+    ("reflectvlm", "diffusion"): 56.6, ("reflectvlm", "sim"): 61.2,
+    ("ours", "diffusion"): 81.2, ("ours", "sim"): 82.8,
+    ("ours_oracle", "diffusion"): 83.2, ("ours_oracle", "sim"): 84.8,
+    ("ours_single_path", "diffusion"): 79.4, ("ours_best_of_n", "diffusion"): 75.4,
+    ("ours_majority", "diffusion"): 73.8, ("ours_w1", "diffusion"): 80.0,
+}
+PAPER_SECONDS = {"mcts": 391.4, "reflectvlm": 19.6, "ours": 10.8, "ours_always_reflect": 19.1}
+
+
+def episodes_path(pipeline: Pipeline, method: str, dynamics: str) -> Path:
+    return pipeline.root / "episodes" / f"{method}_{dynamics}.csv"
+
+
+def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequence[int], n_configs: int,
+                skip_unavailable: bool = True) -> pd.DataFrame:
+    """Evaluate every (method, dynamics) in `runs` on `seeds` x configurations; the summary.
+
+    Methods that do not imagine take dynamics "none". An unavailable method (the
+    zero-shot endpoint unset) is reported and skipped when `skip_unavailable`.
+    """
+    from vgmr.agents.zero_shot import Unavailable
+
+    paths = []
+    for method, dynamics in runs:
+        dynamics = dynamics if method in USES_DYNAMICS else "none"
+        out = episodes_path(pipeline, method, dynamics)
+        try:
+            evaluate(lambda: build_agent(method, dynamics, pipeline, seed=pipeline.config.seed), method, dynamics,
+                     seeds, n_configs, out, pipeline.config.env)
+        except Unavailable as error:
+            if not skip_unavailable:
+                raise
+            print(f"skipped {method}: {error}")
+            continue
+        paths.append(out)
+    summary = summarize_files(paths)
+    summary_path = pipeline.root / "episodes" / "summary.csv"
+    merged = _merge_summary(summary_path, summary)
+    merged.to_csv(summary_path, index=False)
+    write_json_atomic(pipeline.root / "episodes" / "run.json", run_info(pipeline.config, seeds=list(seeds),
+                                                                      n_configs=n_configs))
+    return summary
+
+
+def _merge_summary(path: Path, new: pd.DataFrame) -> pd.DataFrame:
+    """Replace the rows of the methods just summarised, keep the others."""
+    if not path.exists():
+        return new
+    old = pd.read_csv(path)
+    keys = set(zip(new["method"], new["dynamics"]))
+    old = old[[k not in keys for k in zip(old["method"], old["dynamics"])]]
+    return pd.concat([old, new], ignore_index=True)
