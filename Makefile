@@ -11,7 +11,7 @@ export PYOPENGL_PLATFORM ?= egl
 export HF_HUB_OFFLINE := 1
 export TOKENIZERS_PARALLELISM := false
 
-.PHONY: venv test bench train play reproduce clean-venv
+.PHONY: venv test smoke figures bench train play reproduce clean-venv
 
 venv: $(STAMP)
 
@@ -22,8 +22,18 @@ $(STAMP): environment.lock pyproject.toml
 	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
 	touch $@
 
+# The test suite, then every notebook at smoke scale (papermill).
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+	$(MAKE) smoke
+
+# Every notebook at smoke: a tiny trained pipeline and tiny evaluations, under results/smoke/.
+smoke: $(STAMP)
+	OMP_NUM_THREADS=1 $(BIN)/python -m vgmr.notebooks --scale smoke
+
+# Re-plot every figure of SCALE from its finished episodes (unfinished ones are run first).
+figures: $(STAMP)
+	$(BIN)/python -m vgmr.notebooks --scale $(SCALE) --figures-only
 
 bench: $(STAMP)
 	$(BIN)/python -m vgmr.bench

@@ -57,6 +57,8 @@ def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequ
             continue
         paths.append(out)
     summary = summarize_files(paths)
+    if summary.empty:
+        return summary
     summary_path = pipeline.root / "episodes" / "summary.csv"
     merged = _merge_summary(summary_path, summary)
     merged.to_csv(summary_path, index=False)

@@ -40,4 +40,6 @@ def summarize(episodes: pd.DataFrame) -> pd.DataFrame:
 
 
 def summarize_files(paths: list[str | Path]) -> pd.DataFrame:
+    if not paths:
+        return pd.DataFrame(columns=list(SUMMARY_COLUMNS))
     return summarize(pd.concat([pd.read_csv(p) for p in paths], ignore_index=True))

@@ -1,0 +1,103 @@
+"""The paper's figures from episode CSVs and summaries: matplotlib, PNG + PDF, 95 % intervals."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: notebooks and `make figures` run headless
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from vgmr.evaluation.experiments import PAPER_SECONDS, PAPER_SUCCESS  # noqa: E402
+from vgmr.evaluation.summary import wilson_interval  # noqa: E402
+
+
+def save(figure: plt.Figure, stem: str | Path) -> list[Path]:
+    """Write `stem`.png and `stem`.pdf; the paths."""
+    stem = Path(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    paths = [stem.with_suffix(".png"), stem.with_suffix(".pdf")]
+    for path in paths:
+        figure.savefig(path, bbox_inches="tight", dpi=150)
+    plt.close(figure)
+    return paths
+
+
+def _label(method: str, dynamics: str) -> str:
+    return method if dynamics == "none" else f"{method}\n({dynamics})"
+
+
+def success_bars(summary: pd.DataFrame, title: str, paper: dict = PAPER_SUCCESS) -> plt.Figure:
+    """Success rate per (method, dynamics) with 95 % intervals; the paper's number as a marker."""
+    figure, axis = plt.subplots(figsize=(max(4, 0.9 * len(summary) + 1), 3.2))
+    x = np.arange(len(summary))
+    rate = 100 * summary["success_rate"].to_numpy()
+    errors = 100 * np.stack([summary["success_rate"] - summary["ci_low"], summary["ci_high"] - summary["success_rate"]])
+    axis.bar(x, rate, yerr=errors, capsize=3, color="tab:blue", label="measured (95 % CI)")
+    marks = [paper.get((m, d), np.nan) for m, d in zip(summary["method"], summary["dynamics"])]
+    axis.scatter(x, marks, marker="_", s=300, color="tab:red", zorder=3, label="paper")
+    axis.set_xticks(x, [_label(m, d) for m, d in zip(summary["method"], summary["dynamics"])], fontsize=7)
+    axis.set_ylabel("success rate (%)")
+    axis.set_ylim(0, 100)
+    axis.set_title(title, fontsize=9)
+    axis.legend(fontsize=7)
+    return figure
+
+
+def seconds_bars(summary: pd.DataFrame, paper: dict = PAPER_SECONDS) -> plt.Figure:
+    """Agent decision time per step (Fig. 4a), measured here beside the paper's (GPU) numbers."""
+    figure, axes = plt.subplots(1, 2, figsize=(7, 3))
+    labels = [_label(m, d) for m, d in zip(summary["method"], summary["dynamics"])]
+    axes[0].bar(labels, summary["sec_per_step"], color="tab:blue")
+    axes[0].set_title("measured here (CPU)", fontsize=9)
+    axes[0].set_ylabel("seconds per step")
+    axes[1].bar(list(paper), list(paper.values()), color="tab:gray")
+    axes[1].set_title("paper (GPU)", fontsize=9)
+    for axis in axes:
+        axis.tick_params(axis="x", labelsize=7, rotation=30)
+    return figure
+
+
+def revision_advantages(episodes: pd.DataFrame) -> np.ndarray:
+    """True one-step advantages of the proposals that reflection revised."""
+    values = [r["advantage_proposed"] for text in episodes["revisions"] for r in json.loads(text)]
+    return np.asarray(values, dtype=float)
+
+
+def advantage_histogram(runs: dict[str, pd.DataFrame]) -> plt.Figure:
+    """Fig. 4c: advantage of revised actions per method, with its mean and the share of steps revised."""
+    figure, axis = plt.subplots(figsize=(4.5, 3))
+    bins = np.arange(-3.5, 2.5, 1.0)
+    for name, episodes in runs.items():
+        values = revision_advantages(episodes)
+        share = len(values) / max(int(episodes["steps"].sum()), 1)
+        mean = values.mean() if len(values) else float("nan")
+        axis.hist(values, bins=bins, alpha=0.5, label=f"{name}: mean {mean:.2f}, {100 * share:.1f} % of steps revised")
+    axis.set_xlabel("true advantage of the revised proposal (Δd, one step)")
+    axis.set_ylabel("revised steps")
+    axis.legend(fontsize=7)
+    return figure
+
+
+def early_exit(episodes: pd.DataFrame, proposal_only: pd.DataFrame) -> tuple[dict, plt.Figure]:
+    """Fig. 2b: share of optimal actions given by the proposal, and success with and without reflection."""
+    optimal = int(episodes["optimal_steps"].sum())
+    share = episodes["optimal_from_proposal"].sum() / max(optimal, 1)
+    rates = {"proposal only": proposal_only["success"].mean(), "with reflection": episodes["success"].mean()}
+    intervals = {k: wilson_interval(int(round(v * n)), n) for (k, v), n in
+                 zip(rates.items(), (len(proposal_only), len(episodes)))}
+    figure, axes = plt.subplots(1, 2, figsize=(6.5, 3))
+    axes[0].pie([share, 1 - share], labels=["proposal", "reflection"], autopct="%.1f%%")
+    axes[0].set_title("optimal actions produced at", fontsize=9)
+    names = list(rates)
+    values = [100 * rates[k] for k in names]
+    errors = [[100 * (rates[k] - intervals[k][0]) for k in names], [100 * (intervals[k][1] - rates[k]) for k in names]]
+    axes[1].bar(names, values, yerr=errors, capsize=3)
+    axes[1].set_ylabel("success rate (%)")
+    axes[1].set_ylim(0, 100)
+    stats = {"optimal_share_from_proposal": float(share), **{f"success_{k}": float(v) for k, v in rates.items()}}
+    return stats, figure
