@@ -1,8 +1,9 @@
-"""`make reproduce`: every stage of the paper artefact in order, each skipped when up to date.
+"""`make reproduce`: data -> training -> evaluation -> figures, each stage skipped when up to date.
 
-Training stages run through `vgmr.training.pipeline` and print their wall time. The
-evaluation and figure stages are not built yet: the command says so and fails, so that a
-partial artefact is never mistaken for a complete one.
+The training stages run first and print their wall time; then the notebooks run in
+order (the pipeline notebook records every model's validation metrics; each figure
+notebook evaluates its methods, resuming finished episodes, and plots). Executed
+notebooks go to `results/<scale>/notebooks/`, figures to `figures/`.
 """
 
 from __future__ import annotations
@@ -10,10 +11,9 @@ from __future__ import annotations
 import argparse
 import time
 
+from vgmr import notebooks
 from vgmr.config import load_config
 from vgmr.training.pipeline import STAGES, Pipeline
-
-NOT_BUILT = ("evaluate", "figures")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -26,8 +26,11 @@ def main(argv: list[str] | None = None) -> int:
         start = time.perf_counter()
         pipeline.run(stage)
         print(f"[reproduce {args.scale}] {stage}: {time.perf_counter() - start:.0f} s", flush=True)
-    print(f"[reproduce {args.scale}] stages not built yet: {', '.join(NOT_BUILT)} (see the README's status)")
-    return 1
+    for name in (notebooks.PIPELINE, *notebooks.FIGURES):
+        start = time.perf_counter()
+        notebooks.run([name], args.scale, args.results)
+        print(f"[reproduce {args.scale}] notebook {name}: {time.perf_counter() - start:.0f} s", flush=True)
+    return 0
 
 
 if __name__ == "__main__":
