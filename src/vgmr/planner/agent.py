@@ -73,7 +73,7 @@ class ValueGuidedAgent:
             paths = imagine_paths(self.policy, self.dynamics, context, proposal, self.config.num_paths,
                                   self.config.beam_width, self.config.horizon, task, state, self.config.batched)
         with timed(seconds, "critic"):
-            advantages = self._advantages(obs, paths)
+            advantages = self.advantages(obs, paths)
         reflect = [
             Context(context.goal_image, context.image, context.history, context.colors,
                     plan=path.actions, delta_d=float(adv))
@@ -84,7 +84,7 @@ class ValueGuidedAgent:
         info.update(reflected=True, plans=[p.actions for p in paths], advantages=[float(a) for a in advantages])
         return self._finish(action, info, obs)
 
-    def _advantages(self, obs: dict[str, Any], paths: list[ImaginedPath]) -> np.ndarray:
+    def advantages(self, obs: dict[str, Any], paths: list[ImaginedPath]) -> np.ndarray:
         """Δd of each path: the critic's estimate, or d(s_t) - d(s_{t+H}) from the simulator."""
         if self.config.value == "oracle":
             expert = Expert(obs["task"])
