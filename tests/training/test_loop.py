@@ -87,5 +87,8 @@ def test_an_interrupted_stage_resumes_to_the_same_weights(tmp_path):
     assert result.epochs == 6
     for a, b in zip(reference.state_dict().values(), resumed.state_dict().values()):
         torch.testing.assert_close(a, b)
-    rows = list(csv.DictReader((tmp_path / "cut" / "metrics.csv").open()))
+    with (tmp_path / "cut" / "metrics.csv").open() as handle:
+        reader = csv.DictReader(handle)
+        rows = list(reader)
+    assert reader.fieldnames == ["epoch", "train_loss", "val_loss", "best_val_loss", "seconds"]
     assert [int(r["epoch"]) for r in rows] == list(range(1, 7))

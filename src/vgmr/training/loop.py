@@ -34,6 +34,10 @@ from vgmr.config import TrainConfig
 from vgmr.provenance import run_info, write_json_atomic
 
 
+METRICS = ["epoch", "train_loss", "val_loss", "best_val_loss", "seconds"]
+"""columns of metrics.csv, in order (the checkpointed history is JSON with sorted keys)"""
+
+
 @dataclass
 class FitResult:
     best_val_loss: float
@@ -206,7 +210,7 @@ def _write_metrics(path: Path, history: list[dict]) -> None:
     """metrics.csv from the checkpointed history, so that a resumed stage never repeats a row."""
     tmp = path.with_suffix(".tmp")
     with tmp.open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(history[0]))
+        writer = csv.DictWriter(handle, fieldnames=METRICS)
         writer.writeheader()
         writer.writerows(history)
     tmp.replace(path)
