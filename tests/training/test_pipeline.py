@@ -43,3 +43,20 @@ def test_a_stage_with_missing_input_names_the_file(tmp_path):
         pipeline.run("rollouts")
     with pytest.raises(ValueError, match="unknown stage 'fly'"):
         pipeline.run("fly")
+
+
+def test_the_eval_command_runs_a_method_on_the_trained_checkpoints(trained, tmp_path):
+    import csv
+
+    from vgmr.cli import main
+
+    seeds = tmp_path / "seeds.txt"
+    seeds.write_text("1000003\n1000007\n")
+    out = tmp_path / "episodes.csv"
+    args = ["eval", "--scale", "smoke", "--results", str(trained.root.parent), "--task-seeds", str(seeds),
+            "--out", str(out), "--set", "env__max_steps=3"]
+    assert main([*args, "--method", "ours", "--dynamics", "sim"]) == 0
+    rows = list(csv.DictReader(out.open()))
+    assert [(r["method"], r["dynamics"], int(r["steps"])) for r in rows] == [("ours", "sim", 3)] * 2
+    with pytest.raises(SystemExit, match="needs --dynamics"):
+        main([*args, "--method", "reflectvlm"])
