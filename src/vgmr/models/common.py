@@ -101,3 +101,26 @@ def load_weights(module: torch.nn.Module, path: str | Path) -> None:
         module.load_state_dict(state, strict=True)
     except Exception as error:  # safetensors and torch raise several types for a damaged file
         raise ValueError(f"corrupt or mismatched checkpoint weights {file}: {error}") from error
+
+
+class CheckpointedModule(torch.nn.Module):
+    """`save_pretrained` / `from_pretrained` for a module built as `cls(config, device=...)`.
+
+    Subclasses set `config_class`, the config dataclass stored beside the weights.
+    """
+
+    config_class: type
+    config: Any
+
+    def save_pretrained(self, path: str | Path) -> None:
+        """Write `model.safetensors` and the config as JSON into the directory `path`."""
+        Path(path).mkdir(parents=True, exist_ok=True)
+        save_weights(self, path)
+        save_config(self.config, path)
+
+    @classmethod
+    def from_pretrained(cls, path: str | Path, device: str | torch.device | None = None):
+        """Load a directory written by `save_pretrained`; missing or damaged files name the path."""
+        module = cls(load_config_section(cls.config_class, path), device="cpu")
+        load_weights(module, path)
+        return module.to(resolve_device(device)).eval()

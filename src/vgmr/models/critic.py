@@ -7,7 +7,6 @@ channels (9 channels); output: Δd = d(s_t) - d(s_{t+H}) as a scalar, fitted wit
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -16,15 +15,15 @@ from torch import nn
 from transformers import ResNetConfig, ResNetModel
 
 from vgmr.config import CriticConfig
-from vgmr.models.common import (
-    load_config_section, load_weights, resolve_device, save_config, save_weights, seeded, to_float_images,
-)
+from vgmr.models.common import CheckpointedModule, resolve_device, seeded, to_float_images
 
 Images = np.ndarray | list[np.ndarray]
 
 
-class Critic(nn.Module):
+class Critic(CheckpointedModule):
     """`transformers.ResNetModel` (basic blocks, `config.depths`) + a linear head -> Δd."""
+
+    config_class = CriticConfig
 
     def __init__(self, config: CriticConfig, seed: int = 0, device: str | torch.device | None = None):
         super().__init__()
@@ -54,16 +53,3 @@ class Critic(nn.Module):
         prediction = self(images, future_images, goal_images)  # (B,)
         target = torch.as_tensor(np.asarray(delta_d, dtype=np.float32), device=self.device)  # (B,)
         return F.mse_loss(prediction, target)
-
-    def save_pretrained(self, path: str | Path) -> None:
-        """Write `model.safetensors` and the CriticConfig as JSON into the directory `path`."""
-        Path(path).mkdir(parents=True, exist_ok=True)
-        save_weights(self, path)
-        save_config(self.config, path)
-
-    @classmethod
-    def from_pretrained(cls, path: str | Path, device: str | torch.device | None = None) -> "Critic":
-        """Load a directory written by `save_pretrained`; missing or damaged files name the path."""
-        critic = cls(load_config_section(CriticConfig, path), device="cpu")
-        load_weights(critic, path)
-        return critic.to(resolve_device(device)).eval()

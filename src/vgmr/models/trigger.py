@@ -12,7 +12,6 @@ their term is reweighted. The planner exits early when p >= `TriggerConfig.thres
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -20,7 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from vgmr.config import TriggerConfig
-from vgmr.models.common import load_config_section, load_weights, resolve_device, save_config, save_weights, seeded
+from vgmr.models.common import CheckpointedModule, resolve_device, seeded
 
 
 def weighted_bce(logits: torch.Tensor, labels: torch.Tensor, positive_weight: float) -> torch.Tensor:
@@ -37,8 +36,10 @@ def balanced_positive_weight(labels: np.ndarray | list[int]) -> float:
     return negatives / positives if positives and negatives else 1.0
 
 
-class Trigger(nn.Module):
+class Trigger(CheckpointedModule):
     """MLP in_features -> hidden_size -> 1 with ReLU; `forward` gives logits, `predict` p."""
+
+    config_class = TriggerConfig
 
     def __init__(self, config: TriggerConfig, seed: int = 0, device: str | torch.device | None = None):
         super().__init__()
@@ -65,16 +66,3 @@ class Trigger(nn.Module):
     def loss(self, logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
         """Eq. 6 with w*alpha3 = `config.positive_weight`; labels are 1 where proposal = expert."""
         return weighted_bce(logits, labels.to(logits.device), self.config.positive_weight)
-
-    def save_pretrained(self, path: str | Path) -> None:
-        """Write `model.safetensors` and the TriggerConfig as JSON into the directory `path`."""
-        Path(path).mkdir(parents=True, exist_ok=True)
-        save_weights(self, path)
-        save_config(self.config, path)
-
-    @classmethod
-    def from_pretrained(cls, path: str | Path, device: str | torch.device | None = None) -> "Trigger":
-        """Load a directory written by `save_pretrained`; missing or damaged files name the path."""
-        trigger = cls(load_config_section(TriggerConfig, path), device="cpu")
-        load_weights(trigger, path)
-        return trigger.to(resolve_device(device)).eval()

@@ -46,6 +46,12 @@ class FitResult:
     """why training ended: "patience", "max_epochs", "budget", or "up to date" """
 
 
+def is_up_to_date(out_dir: str | Path, fingerprint: str) -> bool:
+    """Whether the stage in `out_dir` finished with this fingerprint."""
+    done = Path(out_dir) / "done.json"
+    return done.exists() and json.loads(done.read_text()).get("fingerprint") == fingerprint
+
+
 def split_indices(n: int, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
     """A seeded random split of range(n) into (train, validation), validation non-empty."""
     if n < 2:
@@ -78,7 +84,7 @@ def fit(
     """
     out = Path(out_dir)
     done = out / "done.json"
-    if done.exists() and json.loads(done.read_text()).get("fingerprint") == fingerprint:
+    if is_up_to_date(out, fingerprint):
         load(out / "best")
         summary = json.loads(done.read_text())["result"]
         return FitResult(summary["best_val_loss"], summary["epochs"], "up to date")

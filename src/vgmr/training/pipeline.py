@@ -28,6 +28,7 @@ from vgmr.models import Critic, Trigger, VLMPolicy
 from vgmr.models.dynamics import DiffusionDynamics
 from vgmr.seeds import load_seeds
 from vgmr.training import components
+from vgmr.training.loop import is_up_to_date
 from vgmr.training.policy import examples, train_policy
 
 STAGES = ("demos", "pretrain", "rollouts", "posttrain", "reflectvlm", "critic", "trigger", "dynamics")
@@ -142,7 +143,7 @@ class Pipeline:
         key = fingerprint("trigger", asdict(cfg.trigger), asdict(cfg.train_trigger), cfg.seed,
                           self._data_fingerprint("rollouts"), self._model_fingerprint("posttrain"))
         out = self.checkpoint("trigger")
-        if (out / "done.json").exists() and json.loads((out / "done.json").read_text())["fingerprint"] == key:
+        if is_up_to_date(out, key):
             return  # the hidden states below are the expensive part: skip them too
         hidden, labels, _ = components.trigger_examples(self.load_policy("posttrain"), self.data_dir("rollouts") / "propose")
         components.train_trigger(Trigger(cfg.trigger, seed=cfg.seed), hidden, labels, cfg.train_trigger, out, key,
