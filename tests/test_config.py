@@ -27,3 +27,9 @@ def test_unknown_scale_section_or_field_lists_the_allowed_ones():
 def test_invalid_values_name_the_value_and_the_range():
     with pytest.raises(ValueError, match="env.image_size=1000; allowed: 16 to 128"):
         load_config("default", env__image_size=1000)
+    with pytest.raises(ValueError, match="train_policy.schedule='linear'; allowed: constant, cosine"):
+        load_config("default", train_policy__schedule="linear")
+    with pytest.raises(ValueError, match="warmup_steps=-1"):
+        load_config("default", train_critic__warmup_steps=-1)
+    with pytest.raises(ValueError, match="data.describe_rate=2; allowed"):
+        load_config("default", data__describe_rate=2)

@@ -145,6 +145,24 @@ def evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def validate(args: argparse.Namespace) -> int:
+    """Validation metrics of every trained model; written to <results>/<scale>/validation.json."""
+    import json
+
+    from vgmr.evaluation.validation import write_validation
+    from vgmr.seeds import load_seeds
+    from vgmr.training.pipeline import Pipeline
+
+    try:
+        metrics, out = write_validation(Pipeline(_load_config(args), args.results), load_seeds(args.task_seeds),
+                                        args.limit)
+    except FileNotFoundError as error:
+        raise SystemExit(f"vgmr validate: {error}") from None
+    print(json.dumps(metrics, indent=2))
+    print(f"written to {out}")
+    return 0
+
+
 def _override(item: str) -> tuple[str, object]:
     """`section__field=value` (or section.field=value); the value as JSON when it parses, else text."""
     import json
@@ -196,6 +214,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="episode CSV to append to")
     _common(p)
     p.set_defaults(run=evaluate)
+    p = commands.add_parser("validate", help="validation metrics of every trained model (validation.json)")
+    p.add_argument("--task-seeds", default="seeds/heldout.txt",
+                   help="held-out train-distribution task seeds for the policies' proposal accuracy")
+    p.add_argument("--limit", type=int, default=256, help="validation rows per model at most")
+    _common(p)
+    p.set_defaults(run=validate)
     return parser
 
 

@@ -148,6 +148,8 @@ class DataConfig:
     """H: steps of the executed plan a_{t:t+H-1} and of Δd^(H) = d(s_t) - d(s_{t+H}) (paper: 5)"""
     p_learner: float = 0.5
     """p of Algorithm 1: probability of executing the learner's action rather than the expert's (not given in the paper)"""
+    describe_rate: float = 0.0
+    """share of demonstration rows that also train the VLM to describe its images (off-board pieces, piece in hand, goal order); 0: none"""
     n_rollout_tasks: int = 200
     """post-training tasks (the first train seeds) the policy is rolled out on (paper: 1,000)"""
     n_rollout_configs: int = 1
@@ -218,6 +220,10 @@ class TrainConfig:
     """AdamW learning rate"""
     weight_decay: float = 0.01
     """AdamW weight decay"""
+    schedule: str = "constant"
+    """learning-rate schedule after warm-up: "constant", or "cosine" (decays to 0 at max_epochs)"""
+    warmup_steps: int = 0
+    """optimiser steps of linear warm-up from 0 to lr"""
     max_epochs: int = 100
     """upper bound on passes over the training split (the paper: at most 100)"""
     patience: int = 5
@@ -272,6 +278,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "dynamics.guidance_scale": 1.5,
         # Data: a few tasks, seconds to collect; two shards each, so resuming is exercised.
         "data.n_train_tasks": 4, "data.n_configs": 2, "data.n_rollout_tasks": 4, "data.shard_size": 2,
+        "data.describe_rate": 0.5,
         # Training: two short epochs per stage, enough to exercise resuming and early stopping.
         "train_policy.batch_size": 8, "train_policy.max_epochs": 2,
         "train_critic.batch_size": 8, "train_critic.max_epochs": 2,
@@ -357,6 +364,21 @@ def validate(config: Config) -> None:
     _validate_models(config)
     _validate_data(config)
     _validate_planner(config.planner)
+    _validate_training(config)
+
+
+SCHEDULES = ("constant", "cosine")
+
+
+def _validate_training(config: Config) -> None:
+    for name in ("train_policy", "train_critic", "train_trigger", "train_dynamics"):
+        train: TrainConfig = getattr(config, name)
+        if train.schedule not in SCHEDULES:
+            raise ValueError(f"{name}.schedule={train.schedule!r}; allowed: {', '.join(SCHEDULES)}")
+        if train.batch_size < 1 or train.max_epochs < 1 or train.warmup_steps < 0 or train.lr <= 0:
+            raise ValueError(f"{name}: batch_size={train.batch_size}, max_epochs={train.max_epochs}, "
+                             f"warmup_steps={train.warmup_steps}, lr={train.lr}; allowed: batch_size >= 1, "
+                             "max_epochs >= 1, warmup_steps >= 0, lr > 0")
 
 
 AGGREGATIONS = ("decode", "best_of_n", "majority")
@@ -424,7 +446,7 @@ def _validate_data(config: Config) -> None:
     for name in ("n_train_tasks", "n_configs", "n_rollout_tasks", "n_rollout_configs", "horizon", "shard_size"):
         if getattr(data, name) < 1:
             raise ValueError(f"data.{name}={getattr(data, name)}; allowed: >= 1")
-    for name in ("branch_rate", "p_learner"):
+    for name in ("branch_rate", "p_learner", "describe_rate"):
         if not 0.0 <= getattr(data, name) <= 1.0:
             raise ValueError(f"data.{name}={getattr(data, name)}; allowed: 0 <= {name} <= 1")
     for name in ("demo_failure_rate", "branch_failure_rate"):

@@ -16,7 +16,7 @@ NOTEBOOKS = Path(__file__).resolve().parents[2] / "notebooks"
 PIPELINE = "pipeline"
 FIGURES = ("fig3_success_rates", "fig4a_inference_time", "fig4b_aggregation_ablation",
            "fig4c_advantage_hist", "fig2b_early_exit", "explore_planner")
-SMOKE = {"eval_tasks": 2, "eval_configs": 1, "max_steps": 6, "mcts_tasks": 1, "heldout_tasks": 2,
+SMOKE = {"eval_tasks": 2, "eval_configs": 1, "max_steps": 6, "mcts_tasks": 1, "heldout_tasks": 2, "validation_rows": 8,
          "num_paths": 2, "horizon": 2}
 
 

@@ -81,3 +81,4 @@ def test_ties_go_bottom_up():
         "initial": {"red": "upright", "blue": "upright"},
     })
     assert Expert(task).act(State.initial(task)) == "pick up blue"
+    assert Expert(task).goal_order() == ["blue", "red"]

@@ -8,7 +8,8 @@ from transformers import (
 )
 
 from vgmr.env.actions import COLORS, parse_action
-from vgmr.models import Context, VLMPolicy, render_prompt, verbalize_feedback
+from vgmr.env import Expert, State, Task
+from vgmr.models import Context, VLMPolicy, describe_scene, render_prompt, verbalize_feedback
 from vgmr.models.tokenizer import build_tokenizer
 
 
@@ -59,6 +60,27 @@ def test_every_prompt_word_is_in_the_vocabulary(contexts):
     for context in contexts:
         ids = tokenizer(render_prompt(context, history_len=4) + " reorient white done").input_ids
         assert tokenizer.unk_token_id not in ids
+
+
+def test_describe_names_off_board_held_and_blocking_pieces_in_goal_order(contexts):
+    beam = {"kind": "beam", "pose": {"x": 0, "y": 0, "axis": "x", "length": 0.2}}
+    task = Task.from_dict({
+        "pieces": [{"color": c, **beam, "pose": {**beam["pose"], "z": z}}
+                   for c, z in (("red", 0.03), ("blue", 0.0), ("green", 0.015))],
+        "dependencies": [["blue", "green"], ["green", "red"]],
+        "initial": {"red": "inserted", "blue": "upright", "green": "lying"},
+    })
+    state = State.initial(task)
+    assert describe_scene(Expert(task), state) == (
+        "off board : blue , green . in hand : none . blocking : red . bottom to top : blue , green , red")
+    held = state.replace("green", "lying", held="green")
+    assert "in hand : green" in describe_scene(Expert(task), held)
+    describe = Context(contexts[0].goal_image, contexts[0].image, colors=list(task.colors), describe=True)
+    assert describe.kind == "describe" and len(describe.images()) == 2
+    text = render_prompt(describe, history_len=4) + " " + describe_scene(Expert(task), state)
+    assert build_tokenizer().unk_token_id not in build_tokenizer()(text).input_ids
+    with pytest.raises(ValueError, match="describe"):
+        Context(contexts[0].goal_image, contexts[0].image, plan=["done"], delta_d=1.0, describe=True).kind
 
 
 def test_build_inputs_shapes_and_labels(policy, contexts):

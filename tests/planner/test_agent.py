@@ -45,11 +45,12 @@ def setting():
     optimizer = torch.optim.AdamW(policy.model.parameters(), lr=3e-3)
     policy.model.train()
     torch.manual_seed(0)
-    for _ in range(60):
+    for _ in range(150):
         loss = policy.loss(batch)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
+    assert loss.item() < 0.05, f"the tiny VLM did not learn to copy the plan (loss {loss.item():.3f})"
     policy.model.eval()
     obs = {**obs, "colors": list(TASK.colors), "task": TASK, "state": env.get_state()}
     return policy, env, obs

@@ -7,7 +7,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from vgmr.config import TrainConfig
-from vgmr.training.loop import fit, split_indices
+from vgmr.training.loop import fit, lr_schedule, split_indices
 
 
 class Regressor(torch.nn.Module):
@@ -28,8 +28,9 @@ class Regressor(torch.nn.Module):
         self.load_state_dict(load_file(str(Path(path) / "model.safetensors")))
 
 
-def train(model, out, collate_fn=None):
-    return fit(model, make_data(), CONFIG, out, collate_fn or collate, fingerprint="a", save=model.save, load=model.load)
+def train(model, out, collate_fn=None, config=None):
+    return fit(model, make_data(), config or CONFIG, out, collate_fn or collate, fingerprint="a",
+               save=model.save, load=model.load)
 
 
 def make_data(n=96):
@@ -43,6 +44,22 @@ def collate(rows):
 
 
 CONFIG = TrainConfig(batch_size=16, lr=0.2, max_epochs=6, patience=100, checkpoint_every=2)
+COSINE = TrainConfig(batch_size=16, lr=0.2, max_epochs=6, patience=100, checkpoint_every=2, schedule="cosine",
+                     warmup_steps=4)
+
+
+def test_warm_up_then_cosine_decay_reaches_zero_at_max_epochs():
+    optimizer = torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=1.0)
+    schedule = lr_schedule(optimizer, TrainConfig(lr=1.0, max_epochs=2, schedule="cosine", warmup_steps=4),
+                           steps_per_epoch=10)
+    rates = []
+    for _ in range(20):
+        rates.append(optimizer.param_groups[0]["lr"])
+        optimizer.step()
+        schedule.step()
+    assert rates[:4] == pytest.approx([0.25, 0.5, 0.75, 1.0])
+    assert rates[4] == pytest.approx(1.0) and rates[12] == pytest.approx(0.5)
+    assert all(a > b for a, b in zip(rates[4:], rates[5:])) and optimizer.param_groups[0]["lr"] == pytest.approx(0.0)
 
 
 def test_split_is_seeded_disjoint_and_nine_to_one():
@@ -66,10 +83,11 @@ class Interrupt(Exception):
     pass
 
 
-def test_an_interrupted_stage_resumes_to_the_same_weights(tmp_path):
+@pytest.mark.parametrize("config", [CONFIG, COSINE], ids=["constant", "cosine"])
+def test_an_interrupted_stage_resumes_to_the_same_weights(tmp_path, config):
     torch.manual_seed(0)
     reference = Regressor()
-    train(reference, tmp_path / "whole")
+    train(reference, tmp_path / "whole", config=config)
 
     calls = {"n": 0}
 
@@ -81,9 +99,9 @@ def test_an_interrupted_stage_resumes_to_the_same_weights(tmp_path):
 
     torch.manual_seed(0)
     with pytest.raises(Interrupt):
-        train(Regressor(), tmp_path / "cut", flaky_collate)
+        train(Regressor(), tmp_path / "cut", flaky_collate, config)
     resumed = Regressor()
-    result = train(resumed, tmp_path / "cut")
+    result = train(resumed, tmp_path / "cut", config=config)
     assert result.epochs == 6
     for a, b in zip(reference.state_dict().values(), resumed.state_dict().values()):
         torch.testing.assert_close(a, b)

@@ -60,3 +60,31 @@ def test_the_eval_command_runs_a_method_on_the_trained_checkpoints(trained, tmp_
     assert [(r["method"], r["dynamics"], int(r["steps"])) for r in rows] == [("ours", "sim", 3)] * 2
     with pytest.raises(SystemExit, match="needs --dynamics"):
         main([*args, "--method", "reflectvlm"])
+
+
+def test_trigger_data_is_a_stored_dataset_with_one_row_per_proposal(trained):
+    from vgmr.data import read_dataset
+
+    propose = read_dataset(trained.data_dir("rollouts") / "propose", "propose", columns=["task_seed", "step"])
+    rows = read_dataset(trained.data_dir("trigger") / "trigger", "trigger", as_pandas=True)
+    assert len(rows) == propose.num_rows and set(rows["label"]) <= {0, 1}
+    assert len(rows["hidden"][0]) == trained.config.vlm.text_width
+    assert (rows["label"] == (rows["proposal"] == rows["expert_action"])).all()
+
+
+def test_the_validate_command_writes_every_model_s_metrics(trained, tmp_path):
+    from vgmr.cli import main
+
+    seeds = tmp_path / "seeds.txt"
+    seeds.write_text("1900\n")
+    assert main(["validate", "--scale", "smoke", "--results", str(trained.root.parent), "--task-seeds", str(seeds),
+                 "--limit", "8"]) == 0
+    report = json.loads((trained.root / "validation.json").read_text())
+    metrics = report["metrics"]
+    assert report["git_revision"] and set(metrics) == {"pretrain", "posttrain", "reflectvlm", "critic", "trigger",
+                                                      "dynamics"}
+    assert 0 <= metrics["pretrain"]["all"] <= 1 and metrics["critic"]["mae"] >= 0
+    assert 0 <= metrics["trigger"]["precision"] <= 1 and 0 <= metrics["trigger"]["recall"] <= 1
+    dynamics = metrics["dynamics"]
+    assert dynamics["n_futures"] == 8 and 0 < dynamics["psnr_next"] < 100
+    assert 0 <= dynamics["sign_agreement_imagined"] <= 1 and 0 <= dynamics["sign_agreement_true"] <= 1

@@ -26,8 +26,7 @@ from vgmr.agents.bc import BCAgent
 from vgmr.agents.mcts import MCTSAgent
 from vgmr.agents.reflectvlm import ReflectVLMAgent
 from vgmr.agents.zero_shot import ZeroShotAgent
-from vgmr.models import Critic, Trigger
-from vgmr.models.dynamics import DiffusionDynamics, SimDynamics
+from vgmr.models.dynamics import SimDynamics
 from vgmr.planner.agent import ValueGuidedAgent
 from vgmr.training.pipeline import Pipeline
 
@@ -69,8 +68,8 @@ def build_agent(method: str, dynamics: str, pipeline: Pipeline, seed: int = 0) -
     if method == "reflectvlm":
         return ReflectVLMAgent(pipeline.load_policy("reflectvlm"), model, config.planner.horizon)
     planner = dataclasses.replace(config.planner, **OURS[method])
-    critic = Critic.from_pretrained(pipeline.checkpoint("critic") / "best") if planner.value == "critic" else None
-    trigger = Trigger.from_pretrained(pipeline.checkpoint("trigger") / "best") if planner.use_trigger else None
+    critic = pipeline.load_critic() if planner.value == "critic" else None
+    trigger = pipeline.load_trigger() if planner.use_trigger else None
     return ValueGuidedAgent(pipeline.load_policy("posttrain"), model, planner, critic=critic, trigger=trigger,
                             trigger_threshold=config.trigger.threshold)
 
@@ -78,4 +77,4 @@ def build_agent(method: str, dynamics: str, pipeline: Pipeline, seed: int = 0) -
 def _dynamics(kind: str, pipeline: Pipeline):
     if kind == "sim":
         return SimDynamics(image_size=pipeline.config.env.image_size)
-    return DiffusionDynamics.from_pretrained(pipeline.checkpoint("dynamics") / "best")
+    return pipeline.load_dynamics()

@@ -98,8 +98,8 @@ KINDS: dict[str, tuple[Column, ...]] = {
         Column("valid", pa.bool_(), "the action parsed and its preconditions held"),
         Column("failed", pa.bool_(), "the action was valid but failed (a failed insert drops the piece lying)"),
     ),
-    # Trigger (e_t -> 1 if the proposal equals a*_t); produced by the training stage, which
-    # runs the VLM: only the layout is fixed here.
+    # Trigger (e_t -> 1 if the proposal equals a*_t): written by the trigger training stage
+    # under data/trigger/, one row per stored propose row, because it needs the post-trained VLM.
     "trigger": (
         Column("task_seed", pa.int64(), COMMON[0].doc),
         Column("config", pa.int32(), COMMON[1].doc),

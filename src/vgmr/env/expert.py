@@ -31,6 +31,10 @@ class Expert:
             p.color: (round(p.pose.top(p.kind), 4), p.pose.x, p.pose.y) for p in task.pieces
         }
 
+    def goal_order(self) -> list[str]:
+        """The colours bottom-up as the goal image shows them: the order pieces go in."""
+        return sorted(self.task.colors, key=self._rank.__getitem__)
+
     def blockers(self, state: State) -> list[str]:
         """Inserted pieces that must come out because an ancestor is off the board."""
         inserted = state.inserted()

@@ -7,7 +7,7 @@ round-trips through `save_pretrained(dir)` / `from_pretrained(dir)`.
 from vgmr.models.critic import Critic
 from vgmr.models.dynamics import ACTIONS, NULL_ACTION, DiffusionDynamics, Dynamics, SimDynamics
 from vgmr.models.dynamics_ip2p import InstructPix2PixDynamics
-from vgmr.models.prompts import Context, render_prompt, verbalize_feedback
+from vgmr.models.prompts import Context, describe_scene, render_prompt, verbalize_feedback
 from vgmr.models.trigger import Trigger, balanced_positive_weight, weighted_bce
 from vgmr.models.vlm import Proposal, VLMPolicy
 

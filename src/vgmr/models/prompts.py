@@ -1,11 +1,15 @@
 """Prompt templates of the VLM policy and the one function that verbalises Δd.
 
-Three templates, chosen by which fields of a `Context` are set:
+Four templates, chosen by which fields of a `Context` are set:
 
 - propose (paper x^p): goal image, current image, recent history, the task's colours;
 - reflect (paper x^r): adds the candidate plan a_{t:t+H-1} and the verbalised Δd;
 - ReflectVLM reflect: adds the plan and the imagined future image I_{t+H} instead of Δd
-  (the baseline evaluates the future implicitly, from the picture).
+  (the baseline evaluates the future implicitly, from the picture);
+- describe: both images and the colours, answered by `describe_scene` (which pieces are
+  off the board, which is in hand, which block, the goal's stacking order). Training data only, like
+  LLaVA's caption alignment stage: it grounds a from-scratch vision tower in what the
+  action choice needs.
 
 Templates are plain lower-case words and punctuation separated by spaces, so that the
 word-level tokenizer (`vgmr.models.tokenizer`) covers every word of them: `prompt_words()`
@@ -19,6 +23,8 @@ import re
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from vgmr.env import Expert, State
 
 IMAGE = "<image>"
 NONE = "none"
@@ -35,6 +41,8 @@ REFLECT = (
     "history : {history} . plan : {plan} . feedback : {feedback} . "
     "revise the next action ? answer :"
 )
+DESCRIBE = "goal image : {image} current image : {image} pieces : {colors} . describe the images ? answer :"
+SCENE = "off board : {off_board} . in hand : {held} . blocking : {blocking} . bottom to top : {order}"
 REFLECT_FUTURE = (
     "goal image : {image} current image : {image} pieces : {colors} . "
     "history : {history} . plan : {plan} . future image : {image} "
@@ -57,10 +65,16 @@ class Context:
     plan: list[str] | None = None
     delta_d: float | None = None
     future_image: np.ndarray | None = None
+    describe: bool = False
+    """ask for `describe_scene` of the images instead of an action (perception training)"""
 
     @property
     def kind(self) -> str:
-        """"propose", "reflect" or "reflect_future" (the ReflectVLM baseline)."""
+        """"propose", "reflect", "reflect_future" (the ReflectVLM baseline) or "describe"."""
+        if self.describe:
+            if self.plan is not None or self.delta_d is not None or self.future_image is not None:
+                raise ValueError("a describe context takes no plan, delta_d or future_image")
+            return "describe"
         if self.plan is None:
             if self.delta_d is not None or self.future_image is not None:
                 raise ValueError("delta_d and future_image need a plan to reflect on")
@@ -90,6 +104,15 @@ def verbalize_feedback(delta_d: float) -> str:
     return f"the plan moves the board {steps} {unit} {direction} the goal"
 
 
+def describe_scene(expert: Expert, state: State) -> str:
+    """The describe answer: pieces off the board and blocking pieces (both in the goal's
+    bottom-up order), the piece in hand, and the goal's bottom-up order itself."""
+    order = expert.goal_order()
+    inserted, blockers = state.inserted(), set(expert.blockers(state))
+    return SCENE.format(off_board=_join([c for c in order if c not in inserted]), held=state.held or NONE,
+                        blocking=_join([c for c in order if c in blockers]), order=_join(order))
+
+
 def _join(actions: list[str]) -> str:
     return " , ".join(actions) if actions else NONE
 
@@ -105,6 +128,8 @@ def render_prompt(context: Context, history_len: int) -> str:
     kind = context.kind
     if kind == "propose":
         return PROPOSE.format(**fields)
+    if kind == "describe":
+        return DESCRIBE.format(**fields)
     if kind == "reflect":
         return REFLECT.format(plan=_join(context.plan), feedback=verbalize_feedback(context.delta_d), **fields)
     return REFLECT_FUTURE.format(plan=_join(context.plan), **fields)
@@ -113,7 +138,7 @@ def render_prompt(context: Context, history_len: int) -> str:
 def prompt_words() -> set[str]:
     """Every word the templates and the feedback can produce (colours and verbs excluded)."""
     words: set[str] = set()
-    for template in (PROPOSE, REFLECT, REFLECT_FUTURE):
+    for template in (PROPOSE, REFLECT, REFLECT_FUTURE, DESCRIBE, SCENE):
         words.update(re.sub(r"\{\w+\}", " ", template).split())
     for delta in range(-MAX_FEEDBACK_STEPS, MAX_FEEDBACK_STEPS + 1):
         words.update(verbalize_feedback(delta).split())

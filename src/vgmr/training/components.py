@@ -15,7 +15,8 @@ import torch
 from torch.utils.data import ConcatDataset, Dataset, TensorDataset
 
 from vgmr.config import TrainConfig
-from vgmr.data import ImageDataset
+from vgmr.data import ImageDataset, read_dataset
+from vgmr.data.shards import collect_shards
 from vgmr.models import Context, Critic, Trigger, VLMPolicy
 from vgmr.models.dynamics import DiffusionDynamics
 from vgmr.training.loop import FitResult, fit
@@ -92,25 +93,48 @@ def train_dynamics(dynamics: DiffusionDynamics, sources: Sequence[str | Path], c
     return result
 
 
+TRIGGER_INPUTS = ("task_seed", "config", "step", "task", "goal_image", "image", "history", "expert_action")
+
+
 @torch.no_grad()
-def trigger_examples(policy: VLMPolicy, source: str | Path, batch_size: int = 32,
-                     limit: int | None = None) -> tuple[torch.Tensor, torch.Tensor, list[str]]:
-    """(hidden states e_t (N, D), labels (N,), proposals) of `policy` on stored propose rows.
+def trigger_rows(policy: VLMPolicy, rows: Sequence[dict[str, Any]], batch_size: int = 32) -> list[dict[str, Any]]:
+    """Trigger dataset rows of `policy` on propose rows: e_t, the proposal and its label.
 
     e_t is the last-layer state of the proposal's last output token; the label is 1
     when the proposal equals the expert's action (section 3.4).
     """
-    rows = ImageDataset(source, "propose", columns=["task", "goal_image", "image", "history", "expert_action"])
-    count = len(rows) if limit is None else min(limit, len(rows))
-    hidden, labels, proposals = [], [], []
-    for start in range(0, count, batch_size):
-        batch = [rows[i] for i in range(start, min(start + batch_size, count))]
+    out = []
+    for start in range(0, len(rows), batch_size):
+        batch = rows[start:start + batch_size]
         contexts = [Context(r["goal_image"], r["image"], list(r["history"]), task_colors(r["task"])) for r in batch]
         top = [p.actions[0] for p in policy.propose(contexts, width=1)]
-        hidden.append(policy.hidden_state(contexts, top).cpu())  # (b, D)
-        labels += [float(a == r["expert_action"]) for a, r in zip(top, batch)]
-        proposals += top
-    return torch.cat(hidden), torch.tensor(labels), proposals
+        hidden = policy.hidden_state(contexts, top).float().cpu().numpy()  # (b, D)
+        out += [{"task_seed": r["task_seed"], "config": r["config"], "step": r["step"], "hidden": h.tolist(),
+                 "proposal": a, "expert_action": r["expert_action"], "label": int(a == r["expert_action"])}
+                for r, a, h in zip(batch, top, hidden)]
+    return out
+
+
+def collect_trigger_data(policy: VLMPolicy, propose_source: Path, out_dir: Path, params: dict[str, Any],
+                         shard_size: int) -> dict[str, Any]:
+    """The trigger dataset of `policy` on every stored propose row, sharded by task seed and
+    resumable like the other collections (`params` names the policy and the rollouts)."""
+    propose = ImageDataset(propose_source, "propose", columns=TRIGGER_INPUTS)
+    by_seed: dict[int, list[int]] = {}
+    for index, seed in enumerate(read_dataset(propose_source, "propose", columns=["task_seed"]).column(0).to_pylist()):
+        by_seed.setdefault(seed, []).append(index)
+
+    def collect_task(seed: int) -> dict[str, list[dict[str, Any]]]:
+        return {"trigger": trigger_rows(policy, [propose[i] for i in by_seed[seed]])}
+
+    return collect_shards(out_dir, params, sorted(by_seed), shard_size, ["trigger"], collect_task, "trigger data")
+
+
+def trigger_tensors(source: str | Path) -> tuple[torch.Tensor, torch.Tensor]:
+    """(hidden states e_t (N, D), labels (N,)) of a stored trigger dataset."""
+    table = read_dataset(source, "trigger", columns=["hidden", "label"])
+    hidden = torch.tensor(np.array(table.column("hidden").to_pylist(), dtype=np.float32))  # (N, D)
+    return hidden, torch.tensor(table.column("label").to_pylist(), dtype=torch.float32)
 
 
 def train_trigger(trigger: Trigger, hidden: torch.Tensor, labels: torch.Tensor, config: TrainConfig,

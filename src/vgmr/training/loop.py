@@ -99,7 +99,8 @@ def fit(
     accelerator = Accelerator()
     train_idx, val_idx = split_indices(len(dataset), config.val_fraction, seed)
     optimizer = torch.optim.AdamW(objective.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    model, optimizer = accelerator.prepare(objective, optimizer)
+    scheduler = lr_schedule(optimizer, config, steps_per_epoch=max(len(train_idx) // config.batch_size, 1))
+    model, optimizer, scheduler = accelerator.prepare(objective, optimizer, scheduler)
     if (out / "state").exists():
         accelerator.load_state(str(out / "state"))
     val_loader = accelerator.prepare(DataLoader(Subset(dataset, val_idx), config.batch_size, collate_fn=collate_fn))
@@ -107,7 +108,7 @@ def fit(
     stopped, start = "max_epochs", time.perf_counter() - progress["seconds"]
     while progress["epoch"] < config.max_epochs:
         epoch = progress["epoch"]
-        train_loss = _train_epoch(accelerator, model, optimizer, dataset, train_idx, config, collate_fn, seed, out, progress, start)
+        train_loss = _train_epoch(accelerator, model, optimizer, scheduler, dataset, train_idx, config, collate_fn, seed, out, progress, start)
         val_loss = evaluate_loss(model, val_loader)
         improved = val_loss < progress["best"]
         if improved:
@@ -134,7 +135,22 @@ def fit(
     return result
 
 
-def _train_epoch(accelerator, model, optimizer, dataset, train_idx, config, collate_fn, seed, out, progress, start) -> float:
+def lr_schedule(optimizer: torch.optim.Optimizer, config: TrainConfig, steps_per_epoch: int):
+    """Linear warm-up over `warmup_steps`, then constant or cosine decay to 0 at `max_epochs`."""
+    total = max(config.max_epochs * steps_per_epoch, config.warmup_steps + 1)
+
+    def factor(step: int) -> float:
+        if step < config.warmup_steps:
+            return (step + 1) / config.warmup_steps
+        if config.schedule == "constant":
+            return 1.0
+        done = (step - config.warmup_steps) / max(total - config.warmup_steps, 1)
+        return 0.5 * (1 + math.cos(math.pi * min(done, 1.0)))
+
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+
+
+def _train_epoch(accelerator, model, optimizer, scheduler, dataset, train_idx, config, collate_fn, seed, out, progress, start) -> float:
     """One pass over the training split, resuming mid-epoch at `progress["step"]`."""
     # The shuffle depends on (seed, epoch) only, so a resumed epoch replays the same order.
     order = torch.Generator().manual_seed(seed * 100_003 + progress["epoch"])
@@ -150,6 +166,7 @@ def _train_epoch(accelerator, model, optimizer, dataset, train_idx, config, coll
         loss = model(batch)
         accelerator.backward(loss)
         optimizer.step()
+        scheduler.step()
         optimizer.zero_grad()
         total, count = total + loss.item(), count + 1
         progress["step"] += 1

@@ -6,7 +6,7 @@
     posttrain  ours: D ∪ D_1 with propose + reflect (Δd) examples      checkpoints/posttrain
     reflectvlm ReflectVLM: D ∪ D_1 with propose + future-image examples checkpoints/reflectvlm
     critic     Δd from (I_t, I_{t+H}, I_g), demos + rollouts           checkpoints/critic
-    trigger    confidence of the post-trained policy's proposals       checkpoints/trigger
+    trigger    confidence of the post-trained policy's proposals       data/trigger, checkpoints/trigger
     dynamics   diffusion next-frame model on all transitions           checkpoints/dynamics
 
 Every stage is skipped when its output is up to date (same fingerprint: its
@@ -21,6 +21,8 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
+from torch.utils.data import ConcatDataset, Dataset
+
 from vgmr.agents import BCAgent
 from vgmr.config import Config
 from vgmr.data import DataError, check_params, collect_demos, collect_rollouts, load_manifest
@@ -29,7 +31,7 @@ from vgmr.models.dynamics import DiffusionDynamics
 from vgmr.seeds import load_seeds
 from vgmr.training import components
 from vgmr.training.loop import is_up_to_date
-from vgmr.training.policy import examples, train_policy
+from vgmr.training.policy import SceneExamples, examples, train_policy
 
 STAGES = ("demos", "pretrain", "rollouts", "posttrain", "reflectvlm", "critic", "trigger", "dynamics")
 
@@ -70,8 +72,21 @@ class Pipeline:
         return json.loads(done.read_text())["fingerprint"]
 
     def load_policy(self, name: str) -> VLMPolicy:
+        """A trained policy: "pretrain", "posttrain" or "reflectvlm" (its stage must have finished)."""
         self._model_fingerprint(name)
         return VLMPolicy.from_pretrained(self.checkpoint(name) / "best", config=self.config.vlm)
+
+    def load_critic(self) -> Critic:
+        self._model_fingerprint("critic")
+        return Critic.from_pretrained(self.checkpoint("critic") / "best")
+
+    def load_trigger(self) -> Trigger:
+        self._model_fingerprint("trigger")
+        return Trigger.from_pretrained(self.checkpoint("trigger") / "best")
+
+    def load_dynamics(self) -> DiffusionDynamics:
+        self._model_fingerprint("dynamics")
+        return DiffusionDynamics.from_pretrained(self.checkpoint("dynamics") / "best")
 
     def run(self, stage: str) -> None:
         if stage not in STAGES:
@@ -99,9 +114,18 @@ class Pipeline:
     def _pretrain(self) -> None:
         cfg = self.config
         demos = self.data_dir("demos")
-        key = fingerprint("pretrain", asdict(cfg.vlm), asdict(cfg.train_policy), cfg.seed, self._data_fingerprint("demos"))
-        train_policy(VLMPolicy(cfg.vlm, seed=cfg.seed), examples([(demos / "demos", "demos")]), cfg.train_policy,
-                     self.checkpoint("pretrain"), key, seed=cfg.seed, run_config=cfg)
+        key = fingerprint("pretrain", asdict(cfg.vlm), asdict(cfg.train_policy), cfg.seed, cfg.data.describe_rate,
+                          self._data_fingerprint("demos"))
+        train_policy(VLMPolicy(cfg.vlm, seed=cfg.seed), self._policy_examples([(demos / "demos", "demos")]),
+                     cfg.train_policy, self.checkpoint("pretrain"), key, seed=cfg.seed, run_config=cfg)
+
+    def _policy_examples(self, sources: list[tuple[Path, str]]) -> Dataset:
+        """`sources` as policy examples, plus describe examples on the demonstrations when asked."""
+        dataset = examples(sources)
+        rate = self.config.data.describe_rate
+        if rate == 0:
+            return dataset
+        return ConcatDataset([dataset, SceneExamples(self.data_dir("demos") / "demos", rate, seed=self.config.seed)])
 
     def _rollouts(self) -> None:
         cfg, data, env = self.config, self.config.data, self.config.env
@@ -116,11 +140,11 @@ class Pipeline:
         """One round of post-training from the pre-trained weights on D ∪ D_1 (eq. 1)."""
         cfg = self.config
         demos, rollouts = self.data_dir("demos"), self.data_dir("rollouts")
-        key = fingerprint(name, asdict(cfg.vlm), asdict(cfg.train_policy), cfg.seed,
+        key = fingerprint(name, asdict(cfg.vlm), asdict(cfg.train_policy), cfg.seed, cfg.data.describe_rate,
                           self._data_fingerprint("demos"), self._data_fingerprint("rollouts"),
                           self._model_fingerprint("pretrain"))
-        dataset = examples([(demos / "demos", "demos"), (rollouts / "propose", "propose"),
-                            (rollouts / reflect_kind, reflect_kind)])
+        dataset = self._policy_examples([(demos / "demos", "demos"), (rollouts / "propose", "propose"),
+                                         (rollouts / reflect_kind, reflect_kind)])
         train_policy(self.load_policy("pretrain"), dataset, cfg.train_policy, self.checkpoint(name), key,
                      seed=cfg.seed, run_config=cfg)
 
@@ -144,8 +168,12 @@ class Pipeline:
                           self._data_fingerprint("rollouts"), self._model_fingerprint("posttrain"))
         out = self.checkpoint("trigger")
         if is_up_to_date(out, key):
-            return  # the hidden states below are the expensive part: skip them too
-        hidden, labels, _ = components.trigger_examples(self.load_policy("posttrain"), self.data_dir("rollouts") / "propose")
+            return  # skip loading the policy as well
+        data = self.data_dir("trigger")
+        params = {"policy": self._model_fingerprint("posttrain"), "rollouts": self._data_fingerprint("rollouts")}
+        components.collect_trigger_data(self.load_policy("posttrain"), self.data_dir("rollouts") / "propose", data,
+                                        params, cfg.data.shard_size)
+        hidden, labels = components.trigger_tensors(data / "trigger")
         components.train_trigger(Trigger(cfg.trigger, seed=cfg.seed), hidden, labels, cfg.train_trigger, out, key,
                                  seed=cfg.seed, run_config=cfg)
 

@@ -3,6 +3,7 @@
 Pre-training uses the expert demonstrations (propose examples). Post-training uses
 D ∪ D_1: the demonstrations plus the rollouts' propose rows and their reflect rows
 (ours: plan + Δd; ReflectVLM: plan + future image), each asking for a*_t.
+Both may add describe examples (`SceneExamples`) on a share of the demonstration rows.
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ from torch.utils.data import ConcatDataset, Dataset
 
 from vgmr.config import TrainConfig
 from vgmr.data import ImageDataset
-from vgmr.models import Context, VLMPolicy
+from vgmr.env import Expert, State, Task
+from vgmr.models import Context, VLMPolicy, describe_scene
 from vgmr.training.loop import FitResult, fit
 
 # Which columns each dataset kind needs to build a Context and its answer.
@@ -53,6 +55,28 @@ class PolicyExamples(Dataset):
             future_image=row.get("future_image"),
         )
         return context, row["expert_action"]
+
+
+class SceneExamples(Dataset):
+    """Describe examples on a seeded share `rate` of the demonstration rows: the same two
+    images, answered with which pieces are off the board, the piece in hand, the pieces that
+    block and the goal's stacking order (`describe_scene`, from the row's task and state)."""
+
+    def __init__(self, source: str | Path, rate: float, seed: int = 0):
+        if not 0 < rate <= 1:
+            raise ValueError(f"describe rate {rate}; allowed: 0 < rate <= 1")
+        self.rows = ImageDataset(source, "demos", columns=("task", "state", "goal_image", "image"))
+        chosen = torch.rand(len(self.rows), generator=torch.Generator().manual_seed(seed)) < rate
+        self.indices = chosen.nonzero().flatten().tolist()
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, index: int) -> tuple[Context, str]:
+        row = self.rows[self.indices[index]]
+        task = Task.from_json(row["task"])
+        context = Context(goal_image=row["goal_image"], image=row["image"], colors=list(task.colors), describe=True)
+        return context, describe_scene(Expert(task), State.from_dict(json.loads(row["state"])))
 
 
 def examples(sources: Sequence[tuple[str | Path, str]]) -> Dataset:

@@ -1,0 +1,144 @@
+"""Validation metrics of the trained critic, trigger and dynamics, on held-out rows.
+
+Each function takes the model and the rows it never trained on (`validation_rows` gives the
+same 9:1 split that `vgmr.training.loop.fit` held out) and returns plain numbers:
+
+- critic: mean absolute error of Δd and the Pearson correlation of predicted and true Δd;
+- trigger: precision and recall of "the proposal is right" at the configured threshold;
+- dynamics: PSNR of imagined versus true frames (one step, and H steps along a stored
+  plan), and the share of imagined H-step futures on which the critic's Δd has the sign of
+  the true Δd (beside the same share on the true futures, its ceiling).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset, Subset
+
+from vgmr.config import TrainConfig
+from vgmr.models import Critic, Trigger
+from vgmr.models.dynamics import Dynamics
+from vgmr.training.loop import split_indices
+
+
+def validation_rows(dataset: Dataset, config: TrainConfig, seed: int, limit: int | None = None) -> list[Any]:
+    """The rows `fit` held out for validation (at most `limit`, evenly spread)."""
+    _, val = split_indices(len(dataset), config.val_fraction, seed)
+    if limit is not None and len(val) > limit:
+        val = [val[i] for i in np.linspace(0, len(val) - 1, limit).round().astype(int)]
+    return [Subset(dataset, val)[i] for i in range(len(val))]
+
+
+def _stack(rows: Sequence[dict], key: str) -> np.ndarray:
+    return np.stack([row[key] for row in rows])
+
+
+@torch.no_grad()
+def critic_predictions(critic: Critic, images: np.ndarray, futures: np.ndarray, goals: np.ndarray,
+                       batch_size: int = 64) -> np.ndarray:
+    critic.eval()
+    out = [critic(images[i:i + batch_size], futures[i:i + batch_size], goals[i:i + batch_size]).cpu().numpy()
+           for i in range(0, len(images), batch_size)]
+    return np.concatenate(out)
+
+
+def critic_metrics(critic: Critic, rows: Sequence[dict]) -> dict[str, float]:
+    """MAE and Pearson r of the critic's Δd on critic rows (image, future_image, goal_image, delta_d)."""
+    truth = np.array([row["delta_d"] for row in rows], dtype=np.float64)
+    predicted = critic_predictions(critic, _stack(rows, "image"), _stack(rows, "future_image"), _stack(rows, "goal_image"))
+    return {"mae": float(np.abs(predicted - truth).mean()), "pearson_r": _pearson(predicted, truth), "n": len(rows)}
+
+
+def trigger_metrics(trigger: Trigger, hidden: torch.Tensor, labels: torch.Tensor) -> dict[str, float]:
+    """Precision, recall and accuracy of early exit at `trigger.config.threshold`."""
+    exit_ = (trigger.predict(hidden).cpu() >= trigger.config.threshold).numpy()
+    right = labels.cpu().numpy() > 0.5
+    true_positive = float((exit_ & right).sum())
+    return {"threshold": trigger.config.threshold, "precision": true_positive / max(exit_.sum(), 1),
+            "recall": true_positive / max(right.sum(), 1), "accuracy": float((exit_ == right).mean()),
+            "exit_rate": float(exit_.mean()), "positive_rate": float(right.mean()), "n": len(right)}
+
+
+def psnr(imagined: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Peak signal-to-noise ratio in dB of uint8 images (N, H, W, 3), one value per image."""
+    error = ((imagined.astype(np.float64) - truth.astype(np.float64)) ** 2).reshape(len(truth), -1).mean(1)
+    return 10 * np.log10(255.0 ** 2 / np.maximum(error, 1e-10))
+
+
+def imagine_plans(dynamics: Dynamics, images: np.ndarray, plans: Sequence[Sequence[str]],
+                  batch_size: int = 32) -> np.ndarray:
+    """The frames after each plan, imagined step by step from `images` (rows whose plan has
+    ended keep their last frame)."""
+    frames = images.copy()
+    for depth in range(max(len(plan) for plan in plans)):
+        active = [i for i, plan in enumerate(plans) if depth < len(plan)]
+        for start in range(0, len(active), batch_size):
+            rows = active[start:start + batch_size]
+            frames[rows] = dynamics.imagine(frames[rows], [plans[i][depth] for i in rows])
+    return frames
+
+
+def dynamics_metrics(dynamics: Dynamics, critic: Critic, transitions: Sequence[dict],
+                     futures: Sequence[dict]) -> dict[str, float]:
+    """PSNR on one-step `transitions` (image, action, next_image) and on H-step `futures`
+    (critic rows with their plan), and the critic's Δd sign agreement on imagined futures."""
+    next_frames = imagine_plans(dynamics, _stack(transitions, "image"), [[row["action"]] for row in transitions])
+    images, goals = _stack(futures, "image"), _stack(futures, "goal_image")
+    true_futures = _stack(futures, "future_image")
+    imagined = imagine_plans(dynamics, images, [row["plan"] for row in futures])
+    truth = np.sign([row["delta_d"] for row in futures])
+
+    def sign_agreement(frames: np.ndarray) -> float:
+        # Rounded as the planner verbalises it: |Δd| < 0.5 reads "does not change the distance".
+        return float((np.sign(np.round(critic_predictions(critic, images, frames, goals))) == truth).mean())
+
+    return {"psnr_next": float(psnr(next_frames, _stack(transitions, "next_image")).mean()),
+            "psnr_future": float(psnr(imagined, true_futures).mean()),
+            "sign_agreement_imagined": sign_agreement(imagined), "sign_agreement_true": sign_agreement(true_futures),
+            "n_transitions": len(transitions), "n_futures": len(futures)}
+
+
+def write_validation(pipeline: Any, task_seeds: Sequence[int], limit: int = 256) -> tuple[dict, Path]:
+    """`validate_pipeline`, saved with the config, revision and seeds as <results>/<scale>/validation.json."""
+    from vgmr.provenance import run_info, write_json_atomic
+
+    metrics = validate_pipeline(pipeline, task_seeds, limit=limit)
+    out = pipeline.root / "validation.json"
+    write_json_atomic(out, run_info(pipeline.config, metrics=metrics, task_seeds=list(task_seeds), limit=limit))
+    return metrics, out
+
+
+def _pearson(x: np.ndarray, y: np.ndarray) -> float:
+    if x.std() == 0 or y.std() == 0:
+        return float("nan")
+    return float(np.corrcoef(x, y)[0, 1])
+
+
+def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 256) -> dict[str, dict[str, float]]:
+    """Every model of a trained pipeline on its held-out data: proposal accuracy of the three
+    policies on `heldout_seeds` (configuration 0), the critic, the trigger and the dynamics
+    on their validation splits (at most `limit` rows each)."""
+    from vgmr.evaluation.accuracy import proposal_accuracy
+    from vgmr.training import components
+
+    cfg = pipeline.config
+    metrics = {name: proposal_accuracy(pipeline.load_policy(name), heldout_seeds, 1, cfg.env.level, cfg.env.image_size)
+               for name in ("pretrain", "posttrain", "reflectvlm")}
+    critic = pipeline.load_critic()
+    sources = [pipeline.data_dir(name) / "critic" for name in ("demos", "rollouts")]
+    critic_rows = validation_rows(components.image_rows(sources, "critic", (*components.CRITIC_COLUMNS, "plan")),
+                                  cfg.train_critic, cfg.seed, limit)
+    metrics["critic"] = critic_metrics(critic, critic_rows)
+    hidden, labels = components.trigger_tensors(pipeline.data_dir("trigger") / "trigger")
+    _, val = split_indices(len(labels), cfg.train_trigger.val_fraction, cfg.seed)
+    metrics["trigger"] = trigger_metrics(pipeline.load_trigger(), hidden[val], labels[val])
+    sources = [pipeline.data_dir(name) / "dynamics" for name in ("demos", "rollouts")]
+    transitions = validation_rows(components.image_rows(sources, "dynamics", components.DYNAMICS_COLUMNS),
+                                  cfg.train_dynamics, cfg.seed, limit)
+    metrics["dynamics"] = dynamics_metrics(pipeline.load_dynamics(), critic, transitions, critic_rows)
+    return metrics

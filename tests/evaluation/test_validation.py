@@ -1,0 +1,42 @@
+import numpy as np
+import torch
+
+from vgmr.config import TriggerConfig
+from vgmr.evaluation.validation import imagine_plans, psnr, trigger_metrics
+from vgmr.models import Trigger
+
+
+def test_psnr_of_a_known_error():
+    truth = np.zeros((2, 4, 4, 3), dtype=np.uint8)
+    imagined = truth.copy()
+    imagined[0] += 16  # MSE 256 -> 10 log10(255^2 / 256) = 24.05 dB
+    imagined[1, 0, 0, 0] = 255  # one pixel of 48 off by 255 -> 10 log10(48) = 16.81 dB
+    np.testing.assert_allclose(psnr(imagined, truth), [24.0478, 16.8124], atol=1e-3)
+
+
+def test_trigger_precision_and_recall_at_the_threshold():
+    trigger = Trigger(TriggerConfig(in_features=1, threshold=0.5))
+    with torch.no_grad():  # logit = relu(hidden) - 0.5: exits exactly where hidden > 0.5
+        trigger.net[0].weight.zero_()
+        trigger.net[0].weight[0, 0] = 1.0
+        trigger.net[0].bias.zero_()
+        trigger.net[2].weight.zero_()
+        trigger.net[2].weight[0, 0] = 1.0
+        trigger.net[2].bias.fill_(-0.5)
+    hidden = torch.tensor([[1.0], [2.0], [-1.0], [3.0]])
+    labels = torch.tensor([1.0, 0.0, 1.0, 1.0])
+    metrics = trigger_metrics(trigger, hidden, labels)
+    assert metrics["precision"] == 2 / 3 and metrics["recall"] == 2 / 3 and metrics["exit_rate"] == 0.75
+
+
+class Shift:
+    """A dynamics that adds 1 to every pixel per action, to check the plan bookkeeping."""
+
+    def imagine(self, images, actions, states=None):
+        return images + 1
+
+
+def test_imagine_plans_follows_each_plan_to_its_end():
+    frames = imagine_plans(Shift(), np.zeros((3, 2, 2, 3), dtype=np.uint8), [["a"], ["a", "b", "c"], ["a", "b"]],
+                           batch_size=2)
+    assert frames[:, 0, 0, 0].tolist() == [1, 3, 2]
