@@ -78,8 +78,6 @@ class CriticConfig:
     """channels of the four stages (ResNet-34 proper: 64-128-256-512)"""
     embedding_size: int = 16
     """channels of the stem convolution (ResNet-34 proper: 64)"""
-    lr: float = 1e-3
-    """AdamW learning rate (the paper: AdamW, batch 64, at most 100 epochs)"""
 
 
 @dataclass
@@ -94,8 +92,6 @@ class TriggerConfig:
     """w*alpha_3 of eq. 6: weight of the positive (proposal = expert) term of the BCE; < 1 down-weights the majority class"""
     threshold: float = 0.5
     """confidence at or above which the planner exits early with the proposal"""
-    lr: float = 1e-3
-    """AdamW learning rate (the paper: AdamW, batch 64, at most 100 epochs)"""
 
 
 @dataclass
@@ -122,8 +118,6 @@ class DynamicsConfig:
     """classifier-free guidance on the action; 1 turns it off (one UNet pass per step instead of two)"""
     image_guidance_scale: float = 1.5
     """InstructPix2Pix only: guidance on the current image"""
-    lr: float = 2e-4
-    """AdamW learning rate"""
     dtype: str = "float32"
     """parameter dtype: float32, bfloat16 or float16 (half precision for GPUs)"""
 
@@ -231,7 +225,7 @@ class TrainConfig:
     val_fraction: float = 0.1
     """share of examples held out for validation (the paper: a 9:1 split)"""
     max_minutes: float = 0.0
-    """wall-clock budget of the stage; it stops after the epoch that exceeds it (0: none)"""
+    """wall-clock budget of the stage in minutes: training stops at the first step past it, validates and finishes (0: none)"""
     checkpoint_every: int = 0
     """optimiser steps between mid-epoch checkpoints (0: at epoch ends only)"""
 
@@ -253,9 +247,16 @@ class Config:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     zero_shot: ZeroShotConfig = field(default_factory=ZeroShotConfig)
     train_policy: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, max_epochs=20, patience=3))
-    train_critic: TrainConfig = field(default_factory=TrainConfig)
+    """pre-training of the VLM on the demonstrations (BC)"""
+    train_posttrain: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, max_epochs=20, patience=3))
+    """one round of post-training on D ∪ D_1, ours and ReflectVLM alike, from the pre-trained weights"""
+    # The critic and the trigger as in the paper: AdamW, batch 64, at most 100 epochs, early stopping.
+    train_critic: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3))
+    """the critic (MSE on Δd)"""
     train_trigger: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3))
-    train_dynamics: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, max_epochs=30))
+    """the trigger (eq. 6)"""
+    train_dynamics: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, lr=2e-4, max_epochs=30))
+    """the diffusion dynamics (DDPM noise objective)"""
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -281,6 +282,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "data.describe_rate": 0.5,
         # Training: two short epochs per stage, enough to exercise resuming and early stopping.
         "train_policy.batch_size": 8, "train_policy.max_epochs": 2,
+        "train_posttrain.batch_size": 8, "train_posttrain.max_epochs": 2,
         "train_critic.batch_size": 8, "train_critic.max_epochs": 2,
         "train_trigger.batch_size": 8, "train_trigger.max_epochs": 2,
         "train_dynamics.batch_size": 8, "train_dynamics.max_epochs": 2,
@@ -371,7 +373,7 @@ SCHEDULES = ("constant", "cosine")
 
 
 def _validate_training(config: Config) -> None:
-    for name in ("train_policy", "train_critic", "train_trigger", "train_dynamics"):
+    for name in ("train_policy", "train_posttrain", "train_critic", "train_trigger", "train_dynamics"):
         train: TrainConfig = getattr(config, name)
         if train.schedule not in SCHEDULES:
             raise ValueError(f"{name}.schedule={train.schedule!r}; allowed: {', '.join(SCHEDULES)}")

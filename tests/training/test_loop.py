@@ -110,3 +110,23 @@ def test_an_interrupted_stage_resumes_to_the_same_weights(tmp_path, config):
         rows = list(reader)
     assert reader.fieldnames == ["epoch", "train_loss", "val_loss", "best_val_loss", "seconds"]
     assert [int(r["epoch"]) for r in rows] == list(range(1, 7))
+
+
+def test_a_budget_shorter_than_an_epoch_stops_mid_epoch_and_still_validates(tmp_path):
+    import time
+
+    batches = []
+
+    def slow_collate(rows):
+        time.sleep(0.02)  # each batch outlasts the whole budget below
+        batches.append(len(rows))
+        return collate(rows)
+
+    config = TrainConfig(batch_size=16, lr=0.2, max_epochs=6, patience=100, max_minutes=0.0001)
+    model = Regressor()
+    result = fit(model, make_data(), config, tmp_path / "stage", slow_collate, fingerprint="a",
+                 save=model.save, load=model.load)
+    assert result.stopped == "budget" and result.epochs == 1
+    # One training batch of the epoch's five (accelerate's loader collates one ahead), then validation.
+    assert batches == [16, 16, 10]
+    assert (tmp_path / "stage" / "best").is_dir() and (tmp_path / "stage" / "done.json").exists()

@@ -1,12 +1,14 @@
 """The paper's experiments as method runs: episodes per (method, dynamics) and their summary.
 
 Episodes go to `results/<scale>/episodes/<method>_<dynamics>.csv` (resumable, see
-`harness`); `summary.csv` beside them has one row per method x dynamics, and
-`run.json` the resolved config and git revision of the run.
+`harness`); `results/<scale>/summary.csv` has one row per method x dynamics, and
+`summary.json` beside it the resolved config, and per method x dynamics the seeds,
+configurations and git revision of the run that last summarised it.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -59,11 +61,14 @@ def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequ
     summary = summarize_files(paths)
     if summary.empty:
         return summary
-    summary_path = pipeline.root / "episodes" / "summary.csv"
-    merged = _merge_summary(summary_path, summary)
-    merged.to_csv(summary_path, index=False)
-    write_json_atomic(pipeline.root / "episodes" / "run.json", run_info(pipeline.config, seeds=list(seeds),
-                                                                      n_configs=n_configs))
+    summary_path = pipeline.root / "summary.csv"
+    _merge_summary(summary_path, summary).to_csv(summary_path, index=False)
+    record_path = summary_path.with_suffix(".json")
+    runs = json.loads(record_path.read_text())["runs"] if record_path.exists() else {}
+    revision = run_info({})["git_revision"]
+    for method, dynamics in zip(summary["method"], summary["dynamics"]):
+        runs[f"{method}/{dynamics}"] = {"seeds": list(seeds), "n_configs": n_configs, "git_revision": revision}
+    write_json_atomic(record_path, run_info(pipeline.config, runs=runs))
     return summary
 
 

@@ -124,7 +124,7 @@ def fit(
         if progress["bad_epochs"] >= config.patience:
             stopped = "patience"
             break
-        if config.max_minutes and progress["seconds"] > 60 * config.max_minutes:
+        if _over_budget(config, progress["seconds"]):
             stopped = "budget"
             break
     accelerator.wait_for_everyone()
@@ -174,7 +174,13 @@ def _train_epoch(accelerator, model, optimizer, scheduler, dataset, train_idx, c
         if config.checkpoint_every and progress["step"] % config.checkpoint_every == 0:
             progress["seconds"] = time.perf_counter() - start
             _save_state(accelerator, out, progress)
+        if _over_budget(config, time.perf_counter() - start):
+            break  # an epoch longer than the budget ends early: validate what was learnt
     return total / max(count, 1)
+
+
+def _over_budget(config: TrainConfig, seconds: float) -> bool:
+    return bool(config.max_minutes) and seconds > 60 * config.max_minutes
 
 
 @torch.no_grad()

@@ -140,12 +140,12 @@ class Pipeline:
         """One round of post-training from the pre-trained weights on D ∪ D_1 (eq. 1)."""
         cfg = self.config
         demos, rollouts = self.data_dir("demos"), self.data_dir("rollouts")
-        key = fingerprint(name, asdict(cfg.vlm), asdict(cfg.train_policy), cfg.seed, cfg.data.describe_rate,
+        key = fingerprint(name, asdict(cfg.vlm), asdict(cfg.train_posttrain), cfg.seed, cfg.data.describe_rate,
                           self._data_fingerprint("demos"), self._data_fingerprint("rollouts"),
                           self._model_fingerprint("pretrain"))
         dataset = self._policy_examples([(demos / "demos", "demos"), (rollouts / "propose", "propose"),
                                          (rollouts / reflect_kind, reflect_kind)])
-        train_policy(self.load_policy("pretrain"), dataset, cfg.train_policy, self.checkpoint(name), key,
+        train_policy(self.load_policy("pretrain"), dataset, cfg.train_posttrain, self.checkpoint(name), key,
                      seed=cfg.seed, run_config=cfg)
 
     def _posttrain(self) -> None:
