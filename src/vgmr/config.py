@@ -42,17 +42,17 @@ class VLMConfig:
     """local LLaVA checkpoint directory to load (paper: LLaVA-1.5-13B); empty builds the tiny model below"""
     image_size: int = 96
     """side of the images the vision tower sees, in pixels (equal to env.image_size)"""
-    patch_size: int = 12
+    patch_size: int = 16
     """side of a vision patch in pixels; (image_size / patch_size)^2 image tokens per image"""
-    vision_layers: int = 3
+    vision_layers: int = 2
     """transformer layers of the CLIP vision tower"""
-    vision_width: int = 192
+    vision_width: int = 128
     """hidden size of the vision tower (MLP 4x wider)"""
     vision_heads: int = 4
     """attention heads of the vision tower"""
     text_layers: int = 4
     """decoder layers of the Llama language model"""
-    text_width: int = 256
+    text_width: int = 192
     """hidden size of the language model (MLP 4x wider); the trigger reads states of this size"""
     text_heads: int = 4
     """attention heads of the language model"""
@@ -84,7 +84,7 @@ class CriticConfig:
 class TriggerConfig:
     """The early-exit trigger (`vgmr.models.Trigger`): MLP on the VLM's last hidden state."""
 
-    in_features: int = 256
+    in_features: int = 192
     """size of the VLM hidden state it reads (equal to vlm.text_width; 5120 for LLaVA-1.5-13B)"""
     hidden_size: int = 64
     """hidden units of the two-layer MLP (the paper: 64)"""
@@ -142,7 +142,7 @@ class DataConfig:
     """H: steps of the executed plan a_{t:t+H-1} and of Δd^(H) = d(s_t) - d(s_{t+H}) (paper: 5)"""
     p_learner: float = 0.5
     """p of Algorithm 1: probability of executing the learner's action rather than the expert's (not given in the paper)"""
-    describe_rate: float = 0.0
+    describe_rate: float = 0.5
     """share of demonstration rows that also train the VLM to describe its images (off-board pieces, piece in hand, goal order); 0: none"""
     n_rollout_tasks: int = 200
     """post-training tasks (the first train seeds) the policy is rolled out on (paper: 1,000)"""
@@ -246,16 +246,22 @@ class Config:
     data: DataConfig = field(default_factory=DataConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     zero_shot: ZeroShotConfig = field(default_factory=ZeroShotConfig)
-    train_policy: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, max_epochs=20, patience=3))
+    # The VLM: a cosine schedule over a fixed number of epochs, which the CPU budget sets
+    # (early stopping never triggers within it).
+    train_policy: TrainConfig = field(default_factory=lambda: TrainConfig(
+        batch_size=32, lr=3e-4, schedule="cosine", warmup_steps=200, max_epochs=2, patience=2))
     """pre-training of the VLM on the demonstrations (BC)"""
-    train_posttrain: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, max_epochs=20, patience=3))
+    train_posttrain: TrainConfig = field(default_factory=lambda: TrainConfig(
+        batch_size=32, lr=2e-4, schedule="cosine", warmup_steps=100, max_epochs=1, patience=1))
     """one round of post-training on D ∪ D_1, ours and ReflectVLM alike, from the pre-trained weights"""
-    # The critic and the trigger as in the paper: AdamW, batch 64, at most 100 epochs, early stopping.
-    train_critic: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3))
+    # The critic and the trigger as in the paper: AdamW, batch 64, at most 100 epochs, early
+    # stopping; the critic and the dynamics within a time budget that fits this 2-core CPU.
+    train_critic: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3, max_minutes=12))
     """the critic (MSE on Δd)"""
     train_trigger: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3))
     """the trigger (eq. 6)"""
-    train_dynamics: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, lr=2e-4, max_epochs=30))
+    train_dynamics: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, lr=2e-4, max_epochs=30,
+                                                                          max_minutes=20))
     """the diffusion dynamics (DDPM noise objective)"""
 
     def to_dict(self) -> dict[str, Any]:
@@ -279,10 +285,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         "dynamics.guidance_scale": 1.5,
         # Data: a few tasks, seconds to collect; two shards each, so resuming is exercised.
         "data.n_train_tasks": 4, "data.n_configs": 2, "data.n_rollout_tasks": 4, "data.shard_size": 2,
-        "data.describe_rate": 0.5,
         # Training: two short epochs per stage, enough to exercise resuming and early stopping.
         "train_policy.batch_size": 8, "train_policy.max_epochs": 2,
         "train_posttrain.batch_size": 8, "train_posttrain.max_epochs": 2,
+        "train_policy.warmup_steps": 0, "train_posttrain.warmup_steps": 0,
         "train_critic.batch_size": 8, "train_critic.max_epochs": 2,
         "train_trigger.batch_size": 8, "train_trigger.max_epochs": 2,
         "train_dynamics.batch_size": 8, "train_dynamics.max_epochs": 2,
@@ -299,6 +305,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "trigger.in_features": 5120,
         "dynamics.pretrained_dir": "checkpoints/instruct-pix2pix", "dynamics.image_size": 128,
         "dynamics.num_inference_steps": 20, "dynamics.guidance_scale": 7.5, "dynamics.dtype": "float16",
+        # LLaVA-1.5's fine-tuning learning rate (a 13B model, not a from-scratch one).
+        "train_policy.lr": 2e-5, "train_posttrain.lr": 2e-5,
+        "train_critic.max_minutes": 0, "train_dynamics.max_minutes": 0,
     },
 }
 
