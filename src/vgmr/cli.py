@@ -109,6 +109,7 @@ def _run_stages(config, results: str, stages: list[str]) -> int:
             pipeline.run(stage)
         except (DataError, FileNotFoundError) as error:
             raise SystemExit(f"vgmr: stage {stage} cannot start: {error}") from None
+    print(f"stage records in {pipeline.write_record()}")
     return 0
 
 

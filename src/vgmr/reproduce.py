@@ -26,6 +26,7 @@ def main(argv: list[str] | None = None) -> int:
         start = time.perf_counter()
         pipeline.run(stage)
         print(f"[reproduce {args.scale}] {stage}: {time.perf_counter() - start:.0f} s", flush=True)
+    pipeline.write_record()
     for name in (notebooks.PIPELINE, *notebooks.FIGURES):
         start = time.perf_counter()
         notebooks.run([name], args.scale, args.results)

@@ -88,3 +88,12 @@ def test_the_validate_command_writes_every_model_s_metrics(trained, tmp_path):
     dynamics = metrics["dynamics"]
     assert dynamics["n_futures"] == 8 and 0 < dynamics["psnr_next"] < 100
     assert 0 <= dynamics["sign_agreement_imagined"] <= 1 and 0 <= dynamics["sign_agreement_true"] <= 1
+
+
+def test_the_training_record_lists_every_stage_with_its_time(trained):
+    record = json.loads(trained.write_record().read_text())
+    assert set(record["stages"]) == {"data/demos", "data/rollouts", "data/trigger", "pretrain", "posttrain",
+                                     "reflectvlm", "critic", "trigger", "dynamics"}
+    pretrain = record["stages"]["pretrain"]
+    assert pretrain["seconds"] > 0 and len(pretrain["epochs"]) == pretrain["result"]["epochs"] == 2
+    assert record["stages"]["data/demos"]["rows"]["demos"] > 0 and record["git_revision"]

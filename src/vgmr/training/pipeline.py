@@ -28,6 +28,7 @@ from vgmr.config import Config
 from vgmr.data import DataError, check_params, collect_demos, collect_rollouts, load_manifest
 from vgmr.models import Critic, Trigger, VLMPolicy
 from vgmr.models.dynamics import DiffusionDynamics
+from vgmr.provenance import run_info, write_json_atomic
 from vgmr.seeds import load_seeds
 from vgmr.training import components
 from vgmr.training.loop import is_up_to_date
@@ -92,6 +93,28 @@ class Pipeline:
         if stage not in STAGES:
             raise ValueError(f"unknown stage {stage!r}; allowed: {', '.join(STAGES)}")
         getattr(self, f"_{stage}")()
+
+    def write_record(self) -> Path:
+        """`<results>/<scale>/training.json`: for every finished stage, what it made and how long
+        it took (data: rows and seconds; training: result, per-epoch metrics, seconds), each with
+        the git revision that made it. A small file to commit beside the results."""
+        record = {}
+        for name in ("demos", "rollouts", "trigger"):
+            manifest = self.data_dir(name) / "manifest.json"
+            if manifest.exists():
+                data = json.loads(manifest.read_text())
+                record[f"data/{name}"] = {k: data.get(k) for k in ("rows", "seconds_this_call", "git_revision")}
+        for name in ("pretrain", "posttrain", "reflectvlm", "critic", "trigger", "dynamics"):
+            done = self.checkpoint(name) / "done.json"
+            if done.exists():
+                info = json.loads(done.read_text())
+                history = json.loads((self.checkpoint(name) / "state" / "progress.json").read_text())["history"]
+                record[name] = {"result": info["result"], "n_train": info["n_train"], "n_val": info["n_val"],
+                                "seconds": history[-1]["seconds"] if history else 0.0, "epochs": history,
+                                "git_revision": info["git_revision"]}
+        path = self.root / "training.json"
+        write_json_atomic(path, run_info(self.config, stages=record))
+        return path
 
     # ---------------------------------------------------------------- stages
     def _demos(self) -> None:
