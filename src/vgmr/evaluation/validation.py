@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset, Subset
+from torch.utils.data import Dataset
 
 from vgmr.config import TrainConfig
 from vgmr.models import Critic, Trigger
@@ -31,11 +31,7 @@ def validation_rows(dataset: Dataset, config: TrainConfig, seed: int, limit: int
     _, val = split_indices(len(dataset), config.val_fraction, seed)
     if limit is not None and len(val) > limit:
         val = [val[i] for i in np.linspace(0, len(val) - 1, limit).round().astype(int)]
-    return [Subset(dataset, val)[i] for i in range(len(val))]
-
-
-def _stack(rows: Sequence[dict], key: str) -> np.ndarray:
-    return np.stack([row[key] for row in rows])
+    return [dataset[i] for i in val]
 
 
 @torch.no_grad()
@@ -47,11 +43,12 @@ def critic_predictions(critic: Critic, images: np.ndarray, futures: np.ndarray, 
     return np.concatenate(out)
 
 
-def critic_metrics(critic: Critic, rows: Sequence[dict]) -> dict[str, float]:
-    """MAE and Pearson r of the critic's Δd on critic rows (image, future_image, goal_image, delta_d)."""
-    truth = np.array([row["delta_d"] for row in rows], dtype=np.float64)
-    predicted = critic_predictions(critic, _stack(rows, "image"), _stack(rows, "future_image"), _stack(rows, "goal_image"))
-    return {"mae": float(np.abs(predicted - truth).mean()), "pearson_r": _pearson(predicted, truth), "n": len(rows)}
+def critic_metrics(critic: Critic, rows: dict[str, Any]) -> dict[str, float]:
+    """MAE and Pearson r of the critic's Δd on stacked critic rows (`stack_rows`: image,
+    future_image, goal_image, delta_d)."""
+    truth = np.asarray(rows["delta_d"], dtype=np.float64)
+    predicted = critic_predictions(critic, rows["image"], rows["future_image"], rows["goal_image"])
+    return {"mae": float(np.abs(predicted - truth).mean()), "pearson_r": _pearson(predicted, truth), "n": len(truth)}
 
 
 def trigger_metrics(trigger: Trigger, hidden: torch.Tensor, labels: torch.Tensor) -> dict[str, float]:
@@ -83,24 +80,24 @@ def imagine_plans(dynamics: Dynamics, images: np.ndarray, plans: Sequence[Sequen
     return frames
 
 
-def dynamics_metrics(dynamics: Dynamics, critic: Critic, transitions: Sequence[dict],
-                     futures: Sequence[dict]) -> dict[str, float]:
+def dynamics_metrics(dynamics: Dynamics, critic: Critic, transitions: dict[str, Any],
+                     futures: dict[str, Any]) -> dict[str, float]:
     """PSNR on one-step `transitions` (image, action, next_image) and on H-step `futures`
-    (critic rows with their plan), and the critic's Δd sign agreement on imagined futures."""
-    next_frames = imagine_plans(dynamics, _stack(transitions, "image"), [[row["action"]] for row in transitions])
-    images, goals = _stack(futures, "image"), _stack(futures, "goal_image")
-    true_futures = _stack(futures, "future_image")
-    imagined = imagine_plans(dynamics, images, [row["plan"] for row in futures])
-    truth = np.sign([row["delta_d"] for row in futures])
+    (critic rows with their plan), and the critic's Δd sign agreement on imagined futures;
+    both stacked by `stack_rows`."""
+    next_frames = imagine_plans(dynamics, transitions["image"], [[action] for action in transitions["action"]])
+    images, goals, true_futures = futures["image"], futures["goal_image"], futures["future_image"]
+    imagined = imagine_plans(dynamics, images, futures["plan"])
+    truth = np.sign(futures["delta_d"])
 
     def sign_agreement(frames: np.ndarray) -> float:
         # Rounded as the planner verbalises it: |Δd| < 0.5 reads "does not change the distance".
         return float((np.sign(np.round(critic_predictions(critic, images, frames, goals))) == truth).mean())
 
-    return {"psnr_next": float(psnr(next_frames, _stack(transitions, "next_image")).mean()),
+    return {"psnr_next": float(psnr(next_frames, transitions["next_image"]).mean()),
             "psnr_future": float(psnr(imagined, true_futures).mean()),
             "sign_agreement_imagined": sign_agreement(imagined), "sign_agreement_true": sign_agreement(true_futures),
-            "n_transitions": len(transitions), "n_futures": len(futures)}
+            "n_transitions": len(next_frames), "n_futures": len(imagined)}
 
 
 def write_validation(pipeline: Any, task_seeds: Sequence[int], limit: int = 256) -> tuple[dict, Path]:
@@ -131,14 +128,14 @@ def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 
                for name in ("pretrain", "posttrain", "reflectvlm")}
     critic = pipeline.load_critic()
     sources = [pipeline.data_dir(name) / "critic" for name in ("demos", "rollouts")]
-    critic_rows = validation_rows(components.image_rows(sources, "critic", (*components.CRITIC_COLUMNS, "plan")),
-                                  cfg.train_critic, cfg.seed, limit)
+    critic_rows = components.stack_rows(validation_rows(
+        components.image_rows(sources, "critic", (*components.CRITIC_COLUMNS, "plan")), cfg.train_critic, cfg.seed, limit))
     metrics["critic"] = critic_metrics(critic, critic_rows)
     hidden, labels = components.trigger_tensors(pipeline.data_dir("trigger") / "trigger")
     _, val = split_indices(len(labels), cfg.train_trigger.val_fraction, cfg.seed)
     metrics["trigger"] = trigger_metrics(pipeline.load_trigger(), hidden[val], labels[val])
     sources = [pipeline.data_dir(name) / "dynamics" for name in ("demos", "rollouts")]
-    transitions = validation_rows(components.image_rows(sources, "dynamics", components.DYNAMICS_COLUMNS),
-                                  cfg.train_dynamics, cfg.seed, limit)
+    transitions = components.stack_rows(validation_rows(
+        components.image_rows(sources, "dynamics", components.DYNAMICS_COLUMNS), cfg.train_dynamics, cfg.seed, limit))
     metrics["dynamics"] = dynamics_metrics(pipeline.load_dynamics(), critic, transitions, critic_rows)
     return metrics
