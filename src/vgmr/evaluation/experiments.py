@@ -16,7 +16,7 @@ import pandas as pd
 
 from vgmr.agents.factory import USES_DYNAMICS, build_agent
 from vgmr.evaluation.harness import evaluate
-from vgmr.evaluation.summary import summarize_files
+from vgmr.evaluation.summary import SUMMARY_COLUMNS, summarize
 from vgmr.provenance import run_info, write_json_atomic
 from vgmr.training.pipeline import Pipeline
 
@@ -38,10 +38,13 @@ def episodes_path(pipeline: Pipeline, method: str, dynamics: str) -> Path:
 
 def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequence[int], n_configs: int,
                 skip_unavailable: bool = True) -> pd.DataFrame:
-    """Evaluate every (method, dynamics) in `runs` on `seeds` x configurations; the summary.
+    """Evaluate every (method, dynamics) in `runs` on `seeds` x configurations; their summary.
 
     Methods that do not imagine take dynamics "none". An unavailable method (the
     zero-shot endpoint unset) is reported and skipped when `skip_unavailable`.
+    The summary returned covers exactly the episodes asked for, so that a figure on
+    fewer tasks compares like with like; `summary.csv` covers every episode each
+    file holds (see `record_summary`).
     """
     from vgmr.agents.zero_shot import Unavailable
 
@@ -58,18 +61,28 @@ def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequ
             print(f"skipped {method}: {error}")
             continue
         paths.append(out)
-    summary = summarize_files(paths)
-    if summary.empty:
-        return summary
+    if not paths:
+        return pd.DataFrame(columns=list(SUMMARY_COLUMNS))
+    episodes = pd.concat([pd.read_csv(p) for p in paths], ignore_index=True)
+    record_summary(pipeline, episodes)
+    asked = {(int(s), c) for s in seeds for c in range(n_configs)}
+    return summarize(episodes[[key in asked for key in zip(episodes["task_seed"], episodes["config"])]])
+
+
+def record_summary(pipeline: Pipeline, episodes: pd.DataFrame) -> None:
+    """Update `summary.csv` (every episode of each method x dynamics in `episodes`) and
+    `summary.json`: the resolved config and, per row, its task seeds, configurations and
+    the git revision that summarised it."""
+    summary = summarize(episodes)
     summary_path = pipeline.root / "summary.csv"
     _merge_summary(summary_path, summary).to_csv(summary_path, index=False)
     record_path = summary_path.with_suffix(".json")
     runs = json.loads(record_path.read_text())["runs"] if record_path.exists() else {}
     revision = run_info({})["git_revision"]
-    for method, dynamics in zip(summary["method"], summary["dynamics"]):
-        runs[f"{method}/{dynamics}"] = {"seeds": list(seeds), "n_configs": n_configs, "git_revision": revision}
+    for (method, dynamics), group in episodes.groupby(["method", "dynamics"], sort=False):
+        runs[f"{method}/{dynamics}"] = {"seeds": [int(s) for s in group["task_seed"].unique()],
+                                        "n_configs": int(group["config"].max()) + 1, "git_revision": revision}
     write_json_atomic(record_path, run_info(pipeline.config, runs=runs))
-    return summary
 
 
 def _merge_summary(path: Path, new: pd.DataFrame) -> pd.DataFrame:

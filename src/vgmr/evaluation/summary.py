@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import pandas as pd
 
@@ -37,9 +36,3 @@ def summarize(episodes: pd.DataFrame) -> pd.DataFrame:
             "reflect_rate": float(group["reflections"].sum() / steps),
         })
     return pd.DataFrame(rows, columns=list(SUMMARY_COLUMNS))
-
-
-def summarize_files(paths: list[str | Path]) -> pd.DataFrame:
-    if not paths:
-        return pd.DataFrame(columns=list(SUMMARY_COLUMNS))
-    return summarize(pd.concat([pd.read_csv(p) for p in paths], ignore_index=True))
