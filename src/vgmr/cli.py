@@ -177,6 +177,19 @@ def _override(item: str) -> tuple[str, object]:
         return key, value
 
 
+def summary(args: argparse.Namespace) -> int:
+    """Summarise every episode CSV of the scale (summary.csv, summary.json) and print it beside the paper."""
+    from vgmr.evaluation.experiments import paper_table, summarize_episodes
+    from vgmr.training.pipeline import Pipeline
+
+    try:
+        table = summarize_episodes(Pipeline(_load_config(args), args.results))
+    except FileNotFoundError as error:
+        raise SystemExit(f"vgmr summary: {error}") from None
+    print(paper_table(table))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vgmr", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -221,6 +234,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--limit", type=int, default=256, help="validation rows per model at most")
     _common(p)
     p.set_defaults(run=validate)
+    p = commands.add_parser("summary", help="summarise results/<scale>/episodes/*.csv into summary.csv; print it "
+                            "beside the paper's numbers")
+    _common(p)
+    p.set_defaults(run=summary)
     return parser
 
 

@@ -1,6 +1,7 @@
 import json
 
 import pandas as pd
+import pytest
 
 from vgmr.config import load_config
 from vgmr.evaluation import experiments
@@ -17,3 +18,26 @@ def test_a_figure_on_fewer_tasks_summarises_only_those_and_the_record_keeps_ever
     assert recorded["n_episodes"].tolist() == [3]
     runs = json.loads((tmp_path / "smoke" / "summary.json").read_text())["runs"]
     assert runs["random/none"]["seeds"] == [0, 1, 2] and runs["random/none"]["n_configs"] == 1
+
+
+def test_paper_table_puts_each_row_beside_the_papers_number():
+    summary = pd.DataFrame([
+        {"method": "ours", "dynamics": "diffusion", "n_episodes": 100, "success_rate": 0.12, "ci_low": 0.07,
+         "ci_high": 0.198, "sec_per_step": 0.5, "reflect_rate": 0.4},
+        {"method": "ours_proposal_only", "dynamics": "none", "n_episodes": 50, "success_rate": 0.0, "ci_low": 0.0,
+         "ci_high": 0.07, "sec_per_step": 0.03, "reflect_rate": 0.0},
+    ])
+    lines = experiments.paper_table(summary).splitlines()
+    assert lines[2] == "| ours | diffusion | 100 | 12 (7-20) | 81.2 | 0.500 | 10.8 | 0.40 |"
+    assert lines[3] == "| ours_proposal_only | none | 50 | 0 (0-7) | — | 0.030 | — | 0.00 |"
+
+
+def test_vgmr_summary_summarises_every_episode_file(tmp_path, capsys):
+    from vgmr import cli
+
+    with pytest.raises(SystemExit, match="no episode files"):
+        cli.main(["summary", "--scale", "smoke", "--results", str(tmp_path)])
+    pipeline = Pipeline(load_config("smoke", env__max_steps=2), tmp_path)
+    experiments.run_methods(pipeline, [("random", "none")], [0, 1], n_configs=1)
+    cli.main(["summary", "--scale", "smoke", "--results", str(tmp_path)])
+    assert "| random | none | 2 | 0 (0-" in capsys.readouterr().out

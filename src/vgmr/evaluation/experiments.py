@@ -69,6 +69,16 @@ def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequ
     return summarize(episodes[[key in asked for key in zip(episodes["task_seed"], episodes["config"])]])
 
 
+def summarize_episodes(pipeline: Pipeline) -> pd.DataFrame:
+    """The summary of every episode file under `episodes/` (`vgmr eval` writes them), recorded."""
+    paths = sorted((pipeline.root / "episodes").glob("*.csv"))
+    if not paths:
+        raise FileNotFoundError(f"no episode files in {pipeline.root / 'episodes'}; run vgmr eval first")
+    episodes = pd.concat([pd.read_csv(p) for p in paths], ignore_index=True)
+    record_summary(pipeline, episodes)
+    return summarize(episodes)
+
+
 def record_summary(pipeline: Pipeline, episodes: pd.DataFrame) -> None:
     """Update `summary.csv` (every episode of each method x dynamics in `episodes`) and
     `summary.json`: the resolved config and, per row, its task seeds, configurations and
@@ -93,3 +103,20 @@ def _merge_summary(path: Path, new: pd.DataFrame) -> pd.DataFrame:
     keys = set(zip(new["method"], new["dynamics"]))
     old = old[[k not in keys for k in zip(old["method"], old["dynamics"])]]
     return pd.concat([old, new], ignore_index=True)
+
+
+def paper_table(summary: pd.DataFrame) -> str:
+    """A summary as a Markdown table beside the paper's numbers (Fig. 3 / 4b success, Fig. 4a
+    seconds per step, which the paper measured with diffusion dynamics); "—" where it has none."""
+    def cell(value: float | None, form: str) -> str:
+        return "—" if value is None else format(value, form)
+
+    lines = ["| method | dynamics | episodes | success % (95 % CI) | paper % | s / step | paper s / step | reflect rate |",
+             "|---|---|---|---|---|---|---|---|"]
+    for row in summary.itertuples(index=False):
+        paper_seconds = PAPER_SECONDS.get(row.method) if row.dynamics in ("diffusion", "none") else None
+        lines.append(
+            f"| {row.method} | {row.dynamics} | {row.n_episodes} | {100 * row.success_rate:.0f} "
+            f"({100 * row.ci_low:.0f}-{100 * row.ci_high:.0f}) | {cell(PAPER_SUCCESS.get((row.method, row.dynamics)), '.1f')} "
+            f"| {row.sec_per_step:.3f} | {cell(paper_seconds, '.1f')} | {row.reflect_rate:.2f} |")
+    return "\n".join(lines)
