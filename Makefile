@@ -31,9 +31,9 @@ test: $(STAMP)
 smoke: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/python -m vgmr.notebooks --scale smoke
 
-# Re-plot every figure of SCALE from its finished episodes (unfinished ones are run first).
+# Re-plot every figure of SCALE from the episodes already run (evaluates nothing; make reproduce does).
 figures: $(STAMP)
-	$(BIN)/python -m vgmr.notebooks --scale $(SCALE) --figures-only
+	$(BIN)/python -m vgmr.notebooks --scale $(SCALE) --figures-only --no-eval
 
 bench: $(STAMP)
 	$(BIN)/python -m vgmr.bench

@@ -1,6 +1,8 @@
 """Execute the notebooks with papermill: `make smoke` (every notebook at smoke) and `make figures`.
 
 Executed copies go to `results/<scale>/notebooks/`; the committed notebooks stay clean.
+The figure notebooks evaluate the episodes they miss first (`make reproduce`), or with
+`--no-eval` plot only the episodes already run (`make figures`).
 At `smoke` the runs are tiny (two eval tasks, short episodes) and the figures go under
 `results/smoke/figures/`, so that a smoke run never overwrites the real figures.
 """
@@ -20,8 +22,10 @@ SMOKE = {"eval_tasks": 2, "eval_configs": 1, "max_steps": 6, "mcts_tasks": 1, "h
          "num_paths": 2, "horizon": 2}
 
 
-def run(names: list[str], scale: str, results: str = "results", figures: str | None = None) -> list[Path]:
-    """Execute `names` in order with scale / results / figures (and smoke's small sizes) as parameters."""
+def run(names: list[str], scale: str, results: str = "results", figures: str | None = None,
+        run_missing: bool = True) -> list[Path]:
+    """Execute `names` in order with scale / results / figures / run_missing (and smoke's small
+    sizes) as parameters."""
     figures = figures or (f"{results}/{scale}/figures" if scale == "smoke" else "figures")
     out_dir = Path(results) / scale / "notebooks"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -31,7 +35,8 @@ def run(names: list[str], scale: str, results: str = "results", figures: str | N
         if not source.exists():
             raise FileNotFoundError(f"no notebook {source}; allowed: {PIPELINE}, {', '.join(FIGURES)}")
         declared = _parameter_names(source)
-        wanted = {"scale": scale, "results": results, "figures": figures, **(SMOKE if scale == "smoke" else {})}
+        wanted = {"scale": scale, "results": results, "figures": figures, "run_missing": run_missing,
+                  **(SMOKE if scale == "smoke" else {})}
         params = {k: v for k, v in wanted.items() if k in declared}
         print(f"[notebooks] {name} {params}", flush=True)
         target = out_dir / f"{name}.ipynb"
@@ -56,9 +61,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--results", default="results")
     parser.add_argument("--only", nargs="*", help="notebook names (default: the pipeline, then every figure)")
     parser.add_argument("--figures-only", action="store_true", help="skip the pipeline notebook")
+    parser.add_argument("--no-eval", action="store_true", help="evaluate nothing: plot the episodes already run")
     args = parser.parse_args(argv)
     names = args.only or ([] if args.figures_only else [PIPELINE]) + list(FIGURES)
-    run(names, args.scale, args.results)
+    run(names, args.scale, args.results, run_missing=not args.no_eval)
     return 0
 
 

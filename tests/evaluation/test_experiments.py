@@ -41,3 +41,16 @@ def test_vgmr_summary_summarises_every_episode_file(tmp_path, capsys):
     experiments.run_methods(pipeline, [("random", "none")], [0, 1], n_configs=1)
     cli.main(["summary", "--scale", "smoke", "--results", str(tmp_path)])
     assert "| random | none | 2 | 0 (0-" in capsys.readouterr().out
+
+
+def test_without_run_missing_nothing_is_evaluated_and_finished_episodes_are_plotted(tmp_path):
+    pipeline = Pipeline(load_config("smoke", env__max_steps=2), tmp_path)
+    assert experiments.run_methods(pipeline, [("random", "none")], [0, 1], 1, run_missing=False).empty
+    assert not experiments.episodes_path(pipeline, "random", "none").exists()
+    with pytest.raises(FileNotFoundError, match="random_none.csv"):
+        experiments.load_episodes(pipeline, "random", "none", [0, 1], 1)
+
+    experiments.run_methods(pipeline, [("random", "none")], [0], 1)
+    shown = experiments.run_methods(pipeline, [("random", "none")], [0, 1], 1, run_missing=False)
+    assert shown["n_episodes"].tolist() == [1]  # seed 1 was never run, and is not run now
+    assert experiments.load_episodes(pipeline, "random", "none", [0, 1], 1)["task_seed"].tolist() == [0]

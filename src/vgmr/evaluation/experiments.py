@@ -37,11 +37,13 @@ def episodes_path(pipeline: Pipeline, method: str, dynamics: str) -> Path:
 
 
 def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequence[int], n_configs: int,
-                skip_unavailable: bool = True) -> pd.DataFrame:
+                skip_unavailable: bool = True, run_missing: bool = True) -> pd.DataFrame:
     """Evaluate every (method, dynamics) in `runs` on `seeds` x configurations; their summary.
 
     Methods that do not imagine take dynamics "none". An unavailable method (the
     zero-shot endpoint unset) is reported and skipped when `skip_unavailable`.
+    `run_missing=False` evaluates nothing: it summarises the episodes already run
+    (`make figures`), and a method with none is reported and left out.
     The summary returned covers exactly the episodes asked for, so that a figure on
     fewer tasks compares like with like; `summary.csv` covers every episode each
     file holds (see `record_summary`).
@@ -52,6 +54,12 @@ def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequ
     for method, dynamics in runs:
         dynamics = dynamics if method in USES_DYNAMICS else "none"
         out = episodes_path(pipeline, method, dynamics)
+        if not run_missing:
+            if out.exists():
+                paths.append(out)
+            else:
+                print(f"skipped {method}/{dynamics}: no episodes in {out} yet")
+            continue
         try:
             evaluate(lambda: build_agent(method, dynamics, pipeline, seed=pipeline.config.seed), method, dynamics,
                      seeds, n_configs, out, pipeline.config.env)
@@ -65,8 +73,22 @@ def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequ
         return pd.DataFrame(columns=list(SUMMARY_COLUMNS))
     episodes = pd.concat([pd.read_csv(p) for p in paths], ignore_index=True)
     record_summary(pipeline, episodes)
+    return summarize(asked_episodes(episodes, seeds, n_configs))
+
+
+def asked_episodes(episodes: pd.DataFrame, seeds: Sequence[int], n_configs: int) -> pd.DataFrame:
+    """The rows of `episodes` on `seeds` x configurations 0..n_configs-1."""
     asked = {(int(s), c) for s in seeds for c in range(n_configs)}
-    return summarize(episodes[[key in asked for key in zip(episodes["task_seed"], episodes["config"])]])
+    return episodes[[key in asked for key in zip(episodes["task_seed"], episodes["config"])]]
+
+
+def load_episodes(pipeline: Pipeline, method: str, dynamics: str, seeds: Sequence[int], n_configs: int) -> pd.DataFrame:
+    """The episodes of `method` x `dynamics` on `seeds` x configurations; a missing file names itself."""
+    path = episodes_path(pipeline, method, dynamics)
+    if not path.exists():
+        raise FileNotFoundError(f"no episodes of {method}/{dynamics} in {path}; evaluate first "
+                                f"(vgmr eval, or make reproduce)")
+    return asked_episodes(pd.read_csv(path), seeds, n_configs)
 
 
 def summarize_episodes(pipeline: Pipeline) -> pd.DataFrame:
