@@ -22,3 +22,25 @@ def test_accuracy_counts_every_expert_state():
     assert 0 <= result["all"] <= 1
     task = generate_task(0, level="medium")
     assert sum(result[f"n_{k}"] for k in ("held", "pick", "unblock")) == len(Expert(task).plan(State.initial(task)))
+
+
+def test_reflection_accuracy_separates_search_from_decoding():
+    import dataclasses
+
+    import pytest
+
+    from vgmr.evaluation.accuracy import reflection_accuracy
+    from vgmr.models.dynamics import SimDynamics
+    from vgmr.planner.agent import ValueGuidedAgent
+
+    cfg = load_config("smoke")
+    planner = dataclasses.replace(cfg.planner, value="oracle", use_trigger=False)
+    agent = ValueGuidedAgent(VLMPolicy(cfg.vlm), SimDynamics(image_size=cfg.env.image_size), planner)
+    result = reflection_accuracy(agent, [0], 1, level="medium", image_size=cfg.env.image_size)
+    task = generate_task(0, level="medium")
+    assert sum(result[f"n_{k}"] for k in ("held", "pick", "unblock")) == len(Expert(task).plan(State.initial(task)))
+    assert all(0 <= result[f"{name}_all"] <= 1 for name in ("proposal", "reflected", "best_path", "in_paths"))
+    assert result["best_path_all"] <= result["in_paths_all"]
+    triggered = dataclasses.replace(planner, use_trigger=True)
+    with pytest.raises(ValueError, match="use_trigger=False"):
+        reflection_accuracy(ValueGuidedAgent(agent.policy, agent.dynamics, triggered, trigger=object()), [0], 1)

@@ -81,9 +81,11 @@ def test_the_validate_command_writes_every_model_s_metrics(trained, tmp_path):
                  "--limit", "8"]) == 0
     report = json.loads((trained.root / "validation.json").read_text())
     metrics = report["metrics"]
-    assert report["git_revision"] and set(metrics) == {"pretrain", "posttrain", "reflectvlm", "critic", "trigger",
-                                                      "dynamics"}
+    assert report["git_revision"] and set(metrics) == {"pretrain", "posttrain", "reflectvlm", "reflection_oracle",
+                                                      "critic", "trigger", "dynamics"}
     assert 0 <= metrics["pretrain"]["all"] <= 1 and metrics["critic"]["mae"] >= 0
+    reflection = metrics["reflection_oracle"]
+    assert 0 <= reflection["reflected_all"] <= 1 and reflection["best_path_all"] <= reflection["in_paths_all"]
     assert 0 <= metrics["trigger"]["precision"] <= 1 and 0 <= metrics["trigger"]["recall"] <= 1
     dynamics = metrics["dynamics"]
     assert dynamics["n_futures"] == 8 and 0 < dynamics["psnr_next"] < 100

@@ -2,16 +2,21 @@
 
 Split by the kind of decision, because they differ in difficulty: with a piece in
 hand ("held": insert, reorient or put down), choosing the next piece to pick up
-("pick"), and choosing which blocking piece to take out first ("unblock").
+("pick"), and choosing which blocking piece to take out first ("unblock"). The same walk
+measures reflection: what the agent's search finds and what its decoding makes of it.
 """
 
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 
-from vgmr.env import AssemblyEnv, Expert, State, generate_task
+import numpy as np
+
+from vgmr.env import AssemblyEnv, Expert, State, Task, generate_task
 from vgmr.models import Context, VLMPolicy
+from vgmr.planner.agent import ValueGuidedAgent
 
 KINDS = ("held", "pick", "unblock")
 
@@ -22,31 +27,80 @@ def decision_kind(expert: Expert, state: State) -> str:
     return "unblock" if expert.blockers(state) else "pick"
 
 
-def proposal_accuracy(policy: VLMPolicy, seeds: Iterable[int], n_configs: int, level: str = "hard",
-                      image_size: int = 96, batch_size: int = 16) -> dict[str, float]:
-    """Share of expert states where the policy's top proposal is the expert's action, per
-    decision kind and over all ("all"), with the number of states ("n_<kind>")."""
-    right, total = Counter(), Counter()
+@dataclass
+class ExpertStep:
+    """One state on the expert's trajectory, as an agent would meet it."""
+
+    task: Task
+    obs: dict
+    """the env's observation (goal image, image) with the task's colours and the true state"""
+    history: list[str]
+    action: str
+    """the expert's action"""
+    kind: str
+    """decision_kind of the state"""
+
+
+def expert_steps(seeds: Iterable[int], n_configs: int, level: str = "hard", image_size: int = 96) -> Iterator[ExpertStep]:
+    """Every state of the expert's trajectory on each seed x configuration (ε = 0)."""
     for seed in seeds:
         for config in range(n_configs):
             task = generate_task(seed, level=level, config=config)
             env = AssemblyEnv(task, image_size=image_size)
             obs, _ = env.reset(seed=0)
-            expert, history, contexts, answers, kinds = Expert(task), [], [], [], []
+            expert, history = Expert(task), []
             while not env.is_success():
                 state = env.get_state()
-                contexts.append(Context(obs["goal_image"], obs["image"], list(history), list(task.colors)))
-                answers.append(expert.act(state))
-                kinds.append(decision_kind(expert, state))
-                obs, *_ = env.step(answers[-1])
-                history.append(answers[-1])
+                action = expert.act(state)
+                yield ExpertStep(task, {**obs, "colors": list(task.colors), "task": task, "state": state},
+                                 list(history), action, decision_kind(expert, state))
+                obs, *_ = env.step(action)
+                history.append(action)
             env.close()
-            for start in range(0, len(contexts), batch_size):
-                proposals = policy.propose(contexts[start:start + batch_size], width=1)
-                for proposal, answer, kind in zip(proposals, answers[start:], kinds[start:]):
-                    right[kind] += proposal.actions[0] == answer
-                    total[kind] += 1
+
+
+def _shares(right: Counter, total: Counter) -> dict[str, float]:
     result = {kind: right[kind] / total[kind] for kind in KINDS if total[kind]}
     result["all"] = sum(right.values()) / max(sum(total.values()), 1)
-    result.update({f"n_{kind}": total[kind] for kind in KINDS})
     return result
+
+
+def proposal_accuracy(policy: VLMPolicy, seeds: Iterable[int], n_configs: int, level: str = "hard",
+                      image_size: int = 96, batch_size: int = 16) -> dict[str, float]:
+    """Share of expert states where the policy's top proposal is the expert's action, per
+    decision kind and over all ("all"), with the number of states ("n_<kind>")."""
+    right, total = Counter(), Counter()
+    steps = list(expert_steps(seeds, n_configs, level, image_size))
+    for start in range(0, len(steps), batch_size):
+        batch = steps[start:start + batch_size]
+        contexts = [Context(s.obs["goal_image"], s.obs["image"], s.history, s.obs["colors"]) for s in batch]
+        for proposal, step in zip(policy.propose(contexts, width=1), batch):
+            right[step.kind] += proposal.actions[0] == step.action
+            total[step.kind] += 1
+    return {**_shares(right, total), **{f"n_{kind}": total[kind] for kind in KINDS}}
+
+
+def reflection_accuracy(agent: ValueGuidedAgent, seeds: Iterable[int], n_configs: int, level: str = "hard",
+                        image_size: int = 96) -> dict[str, float]:
+    """What reflection makes of its search, on the expert's states, reflecting on every step.
+
+    Per decision kind (and "all"), the share of states where the expert's action is
+    `proposal_*` the agent's proposal, `reflected_*` its final action, `best_path_*` the
+    first action of the path with the highest Δd, and `in_paths_*` the first action of
+    any path. With the oracle value, best_path is what reflection could reach by reading
+    the feedback right. Build `agent` with use_trigger=False.
+    """
+    if agent.config.use_trigger:
+        raise ValueError("reflection_accuracy needs an agent with use_trigger=False (it measures every step)")
+    counts = {name: Counter() for name in ("proposal", "reflected", "best_path", "in_paths")}
+    total = Counter()
+    for step in expert_steps(seeds, n_configs, level, image_size):
+        _, info = agent.act(step.obs, step.history)
+        firsts = [plan[0] for plan in info["plans"]]
+        best = firsts[int(np.argmax(info["advantages"]))]  # ties: the earlier (more probable) path
+        for name, right in (("proposal", info["proposed"] == step.action), ("reflected", info["final"] == step.action),
+                            ("best_path", best == step.action), ("in_paths", step.action in firsts)):
+            counts[name][step.kind] += right
+        total[step.kind] += 1
+    result = {f"{name}_{kind}": share for name, right in counts.items() for kind, share in _shares(right, total).items()}
+    return {**result, **{f"n_{kind}": total[kind] for kind in KINDS}}

@@ -12,6 +12,7 @@ same 9:1 split that `vgmr.training.loop.fit` held out) and returns plain numbers
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -118,14 +119,20 @@ def _pearson(x: np.ndarray, y: np.ndarray) -> float:
 
 def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 256) -> dict[str, dict[str, float]]:
     """Every model of a trained pipeline on its held-out data: proposal accuracy of the three
-    policies on `heldout_seeds` (configuration 0), the critic, the trigger and the dynamics
-    on their validation splits (at most `limit` rows each)."""
-    from vgmr.evaluation.accuracy import proposal_accuracy
+    policies on `heldout_seeds` (configuration 0), and the post-trained policy's reflection
+    there with the oracle value ("reflection_oracle"); the critic, the trigger and the
+    dynamics on their validation splits (at most `limit` rows each)."""
+    from vgmr.evaluation.accuracy import proposal_accuracy, reflection_accuracy
+    from vgmr.models.dynamics import SimDynamics
+    from vgmr.planner.agent import ValueGuidedAgent
     from vgmr.training import components
 
     cfg = pipeline.config
     metrics = {name: proposal_accuracy(pipeline.load_policy(name), heldout_seeds, 1, cfg.env.level, cfg.env.image_size)
                for name in ("pretrain", "posttrain", "reflectvlm")}
+    reflecting = ValueGuidedAgent(pipeline.load_policy("posttrain"), SimDynamics(image_size=cfg.env.image_size),
+                                  dataclasses.replace(cfg.planner, value="oracle", use_trigger=False))
+    metrics["reflection_oracle"] = reflection_accuracy(reflecting, heldout_seeds, 1, cfg.env.level, cfg.env.image_size)
     critic = pipeline.load_critic()
     sources = [pipeline.data_dir(name) / "critic" for name in ("demos", "rollouts")]
     critic_rows = components.stack_rows(validation_rows(
