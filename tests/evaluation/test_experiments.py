@@ -54,3 +54,11 @@ def test_without_run_missing_nothing_is_evaluated_and_finished_episodes_are_plot
     shown = experiments.run_methods(pipeline, [("random", "none")], [0, 1], 1, run_missing=False)
     assert shown["n_episodes"].tolist() == [1]  # seed 1 was never run, and is not run now
     assert experiments.load_episodes(pipeline, "random", "none", [0, 1], 1)["task_seed"].tolist() == [0]
+
+
+def test_the_summary_file_lists_methods_in_the_papers_order(tmp_path):
+    pipeline = Pipeline(load_config("smoke", env__max_steps=1), tmp_path)
+    experiments.run_methods(pipeline, [("random", "none")], [0], 1)
+    bc = pd.read_csv(experiments.episodes_path(pipeline, "random", "none")).assign(method="bc")
+    experiments.record_summary(pipeline, bc)
+    assert pd.read_csv(tmp_path / "smoke" / "summary.csv")["method"].tolist() == ["random", "bc"]

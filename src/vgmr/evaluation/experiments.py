@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from vgmr.agents.factory import USES_DYNAMICS, build_agent
+from vgmr.agents.factory import DYNAMICS, METHODS, USES_DYNAMICS, build_agent
 from vgmr.evaluation.harness import evaluate
 from vgmr.evaluation.summary import SUMMARY_COLUMNS, summarize
 from vgmr.provenance import run_info, write_json_atomic
@@ -96,18 +96,16 @@ def summarize_episodes(pipeline: Pipeline) -> pd.DataFrame:
     paths = sorted((pipeline.root / "episodes").glob("*.csv"))
     if not paths:
         raise FileNotFoundError(f"no episode files in {pipeline.root / 'episodes'}; run vgmr eval first")
-    episodes = pd.concat([pd.read_csv(p) for p in paths], ignore_index=True)
-    record_summary(pipeline, episodes)
-    return summarize(episodes)
+    return record_summary(pipeline, pd.concat([pd.read_csv(p) for p in paths], ignore_index=True))
 
 
-def record_summary(pipeline: Pipeline, episodes: pd.DataFrame) -> None:
+def record_summary(pipeline: Pipeline, episodes: pd.DataFrame) -> pd.DataFrame:
     """Update `summary.csv` (every episode of each method x dynamics in `episodes`) and
     `summary.json`: the resolved config and, per row, its task seeds, configurations and
-    the git revision that summarised it."""
-    summary = summarize(episodes)
+    the git revision that summarised it. Returns the whole updated summary."""
     summary_path = pipeline.root / "summary.csv"
-    _merge_summary(summary_path, summary).to_csv(summary_path, index=False)
+    summary = _merge_summary(summary_path, summarize(episodes))
+    summary.to_csv(summary_path, index=False)
     record_path = summary_path.with_suffix(".json")
     runs = json.loads(record_path.read_text())["runs"] if record_path.exists() else {}
     revision = run_info({})["git_revision"]
@@ -115,16 +113,19 @@ def record_summary(pipeline: Pipeline, episodes: pd.DataFrame) -> None:
         runs[f"{method}/{dynamics}"] = {"seeds": [int(s) for s in group["task_seed"].unique()],
                                         "n_configs": int(group["config"].max()) + 1, "git_revision": revision}
     write_json_atomic(record_path, run_info(pipeline.config, runs=runs))
+    return summary
 
 
 def _merge_summary(path: Path, new: pd.DataFrame) -> pd.DataFrame:
-    """Replace the rows of the methods just summarised, keep the others."""
-    if not path.exists():
-        return new
-    old = pd.read_csv(path)
-    keys = set(zip(new["method"], new["dynamics"]))
-    old = old[[k not in keys for k in zip(old["method"], old["dynamics"])]]
-    return pd.concat([old, new], ignore_index=True)
+    """Replace the rows of the methods just summarised, keep the others; in the order of
+    `METHODS`, then none / sim / diffusion."""
+    if path.exists():
+        old = pd.read_csv(path)
+        keys = set(zip(new["method"], new["dynamics"]))
+        new = pd.concat([old[[k not in keys for k in zip(old["method"], old["dynamics"])]], new], ignore_index=True)
+    rank = {(m, d): (i, j) for i, m in enumerate(METHODS) for j, d in enumerate(("none", *DYNAMICS))}
+    order = sorted(range(len(new)), key=lambda i: rank.get((new["method"][i], new["dynamics"][i]), (len(rank), 0)))
+    return new.iloc[order].reset_index(drop=True)
 
 
 def paper_table(summary: pd.DataFrame) -> str:
