@@ -10,11 +10,12 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Iterable, Iterator
+from itertools import islice
 from dataclasses import dataclass
 
 import numpy as np
 
-from vgmr.env import AssemblyEnv, Expert, State, Task, generate_task
+from vgmr.env import AssemblyEnv, Expert, State, generate_task
 from vgmr.models import Context, VLMPolicy
 from vgmr.planner.agent import ValueGuidedAgent
 
@@ -31,7 +32,6 @@ def decision_kind(expert: Expert, state: State) -> str:
 class ExpertStep:
     """One state on the expert's trajectory, as an agent would meet it."""
 
-    task: Task
     obs: dict
     """the env's observation (goal image, image) with the task's colours and the true state"""
     history: list[str]
@@ -52,7 +52,7 @@ def expert_steps(seeds: Iterable[int], n_configs: int, level: str = "hard", imag
             while not env.is_success():
                 state = env.get_state()
                 action = expert.act(state)
-                yield ExpertStep(task, {**obs, "colors": list(task.colors), "task": task, "state": state},
+                yield ExpertStep({**obs, "colors": list(task.colors), "task": task, "state": state},
                                  list(history), action, decision_kind(expert, state))
                 obs, *_ = env.step(action)
                 history.append(action)
@@ -70,9 +70,8 @@ def proposal_accuracy(policy: VLMPolicy, seeds: Iterable[int], n_configs: int, l
     """Share of expert states where the policy's top proposal is the expert's action, per
     decision kind and over all ("all"), with the number of states ("n_<kind>")."""
     right, total = Counter(), Counter()
-    steps = list(expert_steps(seeds, n_configs, level, image_size))
-    for start in range(0, len(steps), batch_size):
-        batch = steps[start:start + batch_size]
+    steps = expert_steps(seeds, n_configs, level, image_size)
+    while batch := list(islice(steps, batch_size)):
         contexts = [Context(s.obs["goal_image"], s.obs["image"], s.history, s.obs["colors"]) for s in batch]
         for proposal, step in zip(policy.propose(contexts, width=1), batch):
             right[step.kind] += proposal.actions[0] == step.action

@@ -71,9 +71,13 @@ def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequ
         paths.append(out)
     if not paths:
         return pd.DataFrame(columns=list(SUMMARY_COLUMNS))
-    episodes = pd.concat([pd.read_csv(p) for p in paths], ignore_index=True)
+    episodes = _read_episodes(paths)
     record_summary(pipeline, episodes)
     return summarize(asked_episodes(episodes, seeds, n_configs))
+
+
+def _read_episodes(paths: Sequence[Path]) -> pd.DataFrame:
+    return pd.concat([pd.read_csv(p) for p in paths], ignore_index=True)
 
 
 def asked_episodes(episodes: pd.DataFrame, seeds: Sequence[int], n_configs: int) -> pd.DataFrame:
@@ -96,7 +100,7 @@ def summarize_episodes(pipeline: Pipeline) -> pd.DataFrame:
     paths = sorted((pipeline.root / "episodes").glob("*.csv"))
     if not paths:
         raise FileNotFoundError(f"no episode files in {pipeline.root / 'episodes'}; run vgmr eval first")
-    return record_summary(pipeline, pd.concat([pd.read_csv(p) for p in paths], ignore_index=True))
+    return record_summary(pipeline, _read_episodes(paths))
 
 
 def record_summary(pipeline: Pipeline, episodes: pd.DataFrame) -> pd.DataFrame:

@@ -128,9 +128,10 @@ def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 
     from vgmr.training import components
 
     cfg = pipeline.config
-    metrics = {name: proposal_accuracy(pipeline.load_policy(name), heldout_seeds, 1, cfg.env.level, cfg.env.image_size)
-               for name in ("pretrain", "posttrain", "reflectvlm")}
-    reflecting = ValueGuidedAgent(pipeline.load_policy("posttrain"), SimDynamics(image_size=cfg.env.image_size),
+    policies = {name: pipeline.load_policy(name) for name in ("pretrain", "posttrain", "reflectvlm")}
+    metrics = {name: proposal_accuracy(policy, heldout_seeds, 1, cfg.env.level, cfg.env.image_size)
+               for name, policy in policies.items()}
+    reflecting = ValueGuidedAgent(policies["posttrain"], SimDynamics(image_size=cfg.env.image_size),
                                   dataclasses.replace(cfg.planner, value="oracle", use_trigger=False))
     metrics["reflection_oracle"] = reflection_accuracy(reflecting, heldout_seeds, 1, cfg.env.level, cfg.env.image_size)
     critic = pipeline.load_critic()
