@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 LEVELS = ("medium", "hard")
 
@@ -65,6 +65,8 @@ class VLMConfig:
     dtype: str = "float32"
     """parameter dtype: float32, bfloat16 or float16 (half precision for GPUs)"""
 
+    INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = ("num_candidates",)
+
 
 @dataclass
 class CriticConfig:
@@ -92,6 +94,8 @@ class TriggerConfig:
     """w*alpha_3 of eq. 6: weight of the positive (proposal = expert) term of the BCE; < 1 down-weights the majority class"""
     threshold: float = 0.5
     """confidence at or above which the planner exits early with the proposal"""
+
+    INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = ("threshold",)
 
 
 @dataclass
@@ -121,6 +125,8 @@ class DynamicsConfig:
     dtype: str = "float32"
     """parameter dtype: float32, bfloat16 or float16 (half precision for GPUs)"""
 
+    INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = ("num_inference_steps", "guidance_scale", "image_guidance_scale")
+
 
 @dataclass
 class DataConfig:
@@ -132,6 +138,8 @@ class DataConfig:
     """initial configurations per demonstration task, 0 .. n_configs-1 (paper: 5)"""
     demo_failure_rate: float = 0.0
     """epsilon while the expert demonstrates; 0 keeps the demonstrations clean"""
+    demo_noise_rate: float = 0.0
+    """per demo step, probability of executing a non-expert action instead (DART); every row keeps the expert's label"""
     branch_rate: float = 0.25
     """per demo step, probability of one extra non-executed transition (a non-expert or invalid action) for the dynamics data"""
     branch_failure_rate: float = 0.1
@@ -451,6 +459,15 @@ def _validate_models(config: Config) -> None:
                          "guidance_scale >= 1, num_inference_steps >= 1")
 
 
+def training_fields(section: Any) -> dict[str, Any]:
+    """The fields of a component config that its training reads: what a stage's fingerprint
+    hashes. A class's `INFERENCE_FIELDS` (the proposal width, the exit threshold, the
+    sampler's steps and guidance) change how a trained model is used, not its weights, so
+    changing them retrains nothing."""
+    skip = getattr(section, "INFERENCE_FIELDS", ())
+    return {name: value for name, value in dataclasses.asdict(section).items() if name not in skip}
+
+
 def _validate_data(config: Config) -> None:
     """The data section: counts, probabilities, and a history long enough for the prompts."""
     data = config.data
@@ -460,7 +477,7 @@ def _validate_data(config: Config) -> None:
     for name in ("branch_rate", "p_learner", "describe_rate"):
         if not 0.0 <= getattr(data, name) <= 1.0:
             raise ValueError(f"data.{name}={getattr(data, name)}; allowed: 0 <= {name} <= 1")
-    for name in ("demo_failure_rate", "branch_failure_rate"):
+    for name in ("demo_failure_rate", "demo_noise_rate", "branch_failure_rate"):
         if not 0.0 <= getattr(data, name) < 1.0:
             raise ValueError(f"data.{name}={getattr(data, name)}; allowed: 0 <= {name} < 1")
     if data.history_len < config.vlm.history_len:

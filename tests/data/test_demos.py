@@ -42,10 +42,27 @@ def test_episodes_are_whole_expert_plans_with_their_history(demos):
         task = Task.from_json(episode.task.iloc[0])
         plan = Expert(task).plan(State.initial(task))
         assert list(episode.step) == list(range(len(plan)))
-        assert list(episode.expert_action) == plan
+        assert list(episode.expert_action) == list(episode.action) == plan
         assert list(episode.distance) == list(range(len(plan), 0, -1))
         for t, history in enumerate(episode.history):
             assert list(history) == plan[max(0, t - 8):t]
+
+
+def test_noisy_demos_execute_mistakes_and_label_the_expert_at_every_state(tmp_path):
+    collect_demos(out_dir=tmp_path, **{**ARGS, "noise_rate": 0.4})
+    rows = _frames(tmp_path, "demos")
+    assert (rows.action != rows.expert_action).any()
+    for (seed, config), episode in rows.groupby(["task_seed", "config"]):
+        task = Task.from_json(episode.task.iloc[0])
+        expert, state = Expert(task), State.initial(task)
+        for t, row in enumerate(episode.itertuples()):
+            assert State.from_dict(json.loads(row.state)) == state  # the executed actions led here
+            assert row.expert_action == expert.act(state) and list(row.history) == list(episode.action)[max(0, t - 8):t]
+            state, _ = transition(task, state, parse_action(row.action, task.colors))
+    sources = set(_frames(tmp_path, "dynamics").source)
+    assert {"expert", "noise", "random"} <= sources
+    with pytest.raises(ValueError, match="noise_rate=1.0"):
+        collect_demos(out_dir=tmp_path, **{**ARGS, "noise_rate": 1.0})
 
 
 def test_critic_rows_along_the_expert_trajectory(demos):

@@ -35,6 +35,20 @@ def test_a_second_run_skips_every_stage(trained):
     assert {p: p.stat().st_mtime_ns for p in outputs} == stamps  # nothing rewritten
 
 
+def test_inference_settings_retrain_nothing_and_reach_the_loaded_models(trained):
+    outputs = sorted(p for p in trained.root.rglob("*") if p.is_file())
+    stamps = {p: p.stat().st_mtime_ns for p in outputs}
+    config = load_config("smoke", trigger__threshold=0.9, vlm__num_candidates=2,
+                         dynamics__num_inference_steps=2, dynamics__guidance_scale=3.0)
+    retuned = Pipeline(config, results=trained.root.parent)
+    for stage in STAGES:
+        retuned.run(stage)
+    assert {p: p.stat().st_mtime_ns for p in outputs} == stamps  # nothing retrained
+    dynamics = retuned.load_dynamics().config
+    assert (dynamics.num_inference_steps, dynamics.guidance_scale) == (2, 3.0)
+    assert retuned.load_policy("posttrain").config.num_candidates == 2
+
+
 def test_a_stage_with_missing_input_names_the_file(tmp_path):
     pipeline = Pipeline(load_config("smoke"), results=tmp_path)
     with pytest.raises(DataError, match="manifest"):

@@ -3,8 +3,8 @@
 One episode per (task seed, configuration): the expert acts until the board is assembled
 (or `max_steps`). Each episode yields
 
-- `demos`: one row per step (goal image, current image, history, expert action, state,
-  distance): the VLM's pre-training data;
+- `demos`: one row per step (goal image, current image, history, expert action, executed
+  action, state, distance): the VLM's pre-training data;
 - `critic`: (I_t, I_{t+H'}, I_g, Δd) along the expert trajectory (Δd = H' without failures);
 - `dynamics`: every executed transition, plus random-action branches.
 
@@ -14,8 +14,13 @@ show it an invalid action (image unchanged) or a failure. So with probability
 `branch_rate` per step, one other action is applied to s_t by the rules, without being
 executed: half the time a valid non-expert action (the mistakes a trained policy makes),
 half the time any well-formed action of the task (mostly invalid ones). A valid branch
-fails with probability `branch_failure_rate` (a failed insert drops the piece lying). The
-demos themselves stay clean expert trajectories unless `failure_rate` > 0.
+fails with probability `branch_failure_rate` (a failed insert drops the piece lying). 
+Why noise (DART, Laskey et al. 2017): a policy cloned from clean expert trajectories has
+never seen the state after its own mistake, nor an invalid action in its history, and it
+learns that "insert C" follows "pick up C" from the history text alone. With probability
+`noise_rate` per step the demonstrator executes such a non-expert action instead (drawn as
+the branches are); every row is still labelled with the expert's action at its state, so
+the noisy steps teach recovery. `noise_rate` = 0 keeps the demos clean expert trajectories.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ from vgmr.data.shards import Rows, collect_shards
 from vgmr.data.trajectory import (
     Trajectory, critic_rows, dynamics_rows, episode_rng, run_episode, step_rows, transition_row,
 )
-from vgmr.env import AssemblyEnv, all_actions, generate_task, parse_action
+from vgmr.env import AssemblyEnv, State, Task, all_actions, generate_task, parse_action
 from vgmr.env.rules import failed, transition
 
 DEMO_KINDS = ("demos", "critic", "dynamics")
@@ -50,21 +55,24 @@ def collect_demos(
     branch_rate: float = 0.25,
     branch_failure_rate: float = 0.1,
     max_steps: int = 50,
+    noise_rate: float = 0.0,
     seed: int = 0,
     max_shards: int | None = None,
 ) -> dict[str, Any] | None:
     """Expert rollouts of `seeds` x configurations 0..n_configs-1 into `out_dir/<kind>/`.
 
     Resumable (see `vgmr.data.shards`); returns the manifest, or None when `max_shards`
-    stopped it before the end. `seed` drives the failure draws and the branches.
+    stopped it before the end. `seed` drives the failure draws, the noise and the branches.
     """
     if n_configs < 1 or shard_size < 1:
         raise ValueError(f"n_configs={n_configs}, shard_size={shard_size}; allowed: both >= 1")
+    if not 0.0 <= noise_rate < 1.0:
+        raise ValueError(f"noise_rate={noise_rate}; allowed: 0 <= noise_rate < 1")
     params = {
         "stage": "demos", "seeds": [int(s) for s in seeds], "n_configs": n_configs, "level": level,
         "image_size": image_size, "history_len": history_len, "horizon": horizon, "failure_rate": failure_rate,
         "branch_rate": branch_rate, "branch_failure_rate": branch_failure_rate, "max_steps": max_steps,
-        "seed": seed,
+        "noise_rate": noise_rate, "seed": seed,
     }
 
     def collect_task(task_seed: int) -> Rows:
@@ -73,8 +81,18 @@ def collect_demos(
             env = AssemblyEnv(generate_task(task_seed, level, config), image_size=image_size,
                               failure_rate=failure_rate, max_steps=max_steps)
             rng = episode_rng(seed, task_seed, config)
-            traj = run_episode(env, _expert, reset_seed=int(rng.integers(2**31)))
-            rows["demos"] += [{**row, "failed": traj.failed[t]} for t, row in enumerate(step_rows(traj, history_len))]
+            # Its own stream, so that the branches draw the same with and without noise.
+            noise_rng = np.random.default_rng([seed, task_seed, config, 1])
+
+            def choose(obs: dict, history: list[str], expert_action: str) -> tuple[str, None, bool]:
+                noisy, any_action, pick = noise_rng.random() < noise_rate, noise_rng.random() < 0.5, noise_rng.random()
+                if not noisy:
+                    return expert_action, None, False
+                return non_expert_action(env.task, env.get_state(), expert_action, any_action, pick), None, False
+
+            traj = run_episode(env, choose, reset_seed=int(rng.integers(2**31)))
+            rows["demos"] += [{**row, "action": traj.actions[t], "failed": traj.failed[t]}
+                              for t, row in enumerate(step_rows(traj, history_len))]
             rows["critic"] += critic_rows(traj, horizon, source="demos")
             rows["dynamics"] += dynamics_rows(traj) + branch_rows(env, traj, rng, branch_rate, branch_failure_rate)
             env.close()
@@ -84,15 +102,22 @@ def collect_demos(
                           desc="expert demos", max_shards=max_shards)
 
 
-def _expert(obs: dict, history: list[str], expert_action: str) -> tuple[str, None, bool]:
-    return expert_action, None, False
+def non_expert_action(task: Task, state: State, expert_action: str, any_action: bool, pick: float) -> str:
+    """A valid action other than the expert's (a mistake a trained policy makes) or, when
+    `any_action` (or no such action exists), any well-formed action of the task (mostly
+    invalid ones); `pick` in [0, 1) chooses within the pool."""
+    actions = all_actions(task.colors)
+    mistakes = [a for a in actions if a != expert_action
+                and transition(task, state, parse_action(a, task.colors))[1] is None]
+    pool = actions if any_action or not mistakes else mistakes
+    return pool[int(pick * len(pool))]
 
 
 def branch_rows(env: AssemblyEnv, traj: Trajectory, rng: np.random.Generator, rate: float,
                 failure_rate: float) -> list[dict[str, Any]]:
     """Random-action transitions from the trajectory's states (not executed; see the module doc)."""
     task, rows = traj.task, []
-    task_json, actions = task.to_json(), all_actions(task.colors)
+    task_json = task.to_json()
     for t in range(traj.length):
         # Every draw happens at every step, so the stream does not depend on the outcomes.
         branch, any_action, fail = rng.random() < rate, rng.random() < 0.5, rng.random() < failure_rate
@@ -100,11 +125,8 @@ def branch_rows(env: AssemblyEnv, traj: Trajectory, rng: np.random.Generator, ra
         if not branch:
             continue
         state = traj.states[t]
-        outcomes = {a: transition(task, state, parse_action(a, task.colors)) for a in actions}
-        mistakes = [a for a, (_, error) in outcomes.items() if error is None and a != traj.expert_actions[t]]
-        pool = actions if any_action or not mistakes else mistakes
-        action = pool[int(pick * len(pool))]
-        next_state, error = outcomes[action]
+        action = non_expert_action(task, state, traj.expert_actions[t], any_action, pick)
+        next_state, error = transition(task, state, parse_action(action, task.colors))
         valid = error is None
         did_fail = valid and fail
         if did_fail:

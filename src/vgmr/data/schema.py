@@ -52,7 +52,9 @@ _DELTA_D = Column("delta_d", pa.int32(), "Δd^(H) = d(s_t) - d(s_{t+H'}), relabe
 KINDS: dict[str, tuple[Column, ...]] = {
     # Expert demonstrations on the train seeds: pre-training data of the VLM.
     "demos": COMMON + (
-        Column("failed", pa.bool_(), "the executed expert action failed (only with data.demo_failure_rate > 0)"),
+        Column("action", pa.string(),
+               "a_t, the executed action: a*_t, or a non-expert one with probability data.demo_noise_rate"),
+        Column("failed", pa.bool_(), "the executed action failed (only with data.demo_failure_rate > 0)"),
     ),
     # Algorithm 1, propose samples ((I_g, I_t), a*_t).
     "propose": COMMON + (
@@ -84,8 +86,8 @@ KINDS: dict[str, tuple[Column, ...]] = {
     # Dynamics transitions (I_t, a_t, I_{t+1}), including invalid and failed actions.
     "dynamics": (
         Column("source", pa.string(),
-               "which action: expert (executed in a demo), learner / expert (executed in a rollout) "
-               "or random (an extra branch from s_t, not executed)"),
+               "which action: expert / noise (executed in a demo), learner / expert (executed in a "
+               "rollout) or random (an extra branch from s_t, not executed)"),
         Column("task_seed", pa.int64(), COMMON[0].doc),
         Column("config", pa.int32(), COMMON[1].doc),
         Column("step", pa.int32(), COMMON[2].doc),

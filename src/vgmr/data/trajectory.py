@@ -137,10 +137,15 @@ def dynamics_rows(traj: Trajectory) -> list[dict[str, Any]]:
     task_json = traj.task.to_json()
     return [
         transition_row(traj.task, task_json, t, traj.states[t], traj.images[t], traj.actions[t],
-                       traj.states[t + 1], traj.images[t + 1], traj.valid[t], traj.failed[t],
-                       "learner" if traj.from_learner[t] else "expert")
+                       traj.states[t + 1], traj.images[t + 1], traj.valid[t], traj.failed[t], _source(traj, t))
         for t in range(traj.length)
     ]
+
+
+def _source(traj: Trajectory, t: int) -> str:
+    if traj.from_learner[t]:
+        return "learner"
+    return "expert" if traj.actions[t] == traj.expert_actions[t] else "noise"
 
 
 def transition_row(task: Task, task_json: str, t: int, state: State, image: bytes, action: str,

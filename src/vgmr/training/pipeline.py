@@ -16,6 +16,7 @@ A stage whose input is missing stops before training and names the path.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from dataclasses import asdict
@@ -24,7 +25,7 @@ from pathlib import Path
 from torch.utils.data import ConcatDataset, Dataset
 
 from vgmr.agents import BCAgent
-from vgmr.config import Config
+from vgmr.config import Config, DynamicsConfig, training_fields
 from vgmr.data import DataError, check_params, collect_demos, collect_rollouts, load_manifest
 from vgmr.models import Critic, Trigger, VLMPolicy
 from vgmr.models.dynamics import DiffusionDynamics
@@ -86,8 +87,12 @@ class Pipeline:
         return Trigger.from_pretrained(self.checkpoint("trigger") / "best")
 
     def load_dynamics(self) -> DiffusionDynamics:
+        """The trained dynamics, sampling with this configuration's steps and guidance."""
         self._model_fingerprint("dynamics")
-        return DiffusionDynamics.from_pretrained(self.checkpoint("dynamics") / "best")
+        dynamics = DiffusionDynamics.from_pretrained(self.checkpoint("dynamics") / "best")
+        sampling = {name: getattr(self.config.dynamics, name) for name in DynamicsConfig.INFERENCE_FIELDS}
+        dynamics.config = dataclasses.replace(dynamics.config, **sampling)
+        return dynamics
 
     def run(self, stage: str) -> None:
         if stage not in STAGES:
@@ -132,12 +137,13 @@ class Pipeline:
                              image_size=env.image_size, history_len=data.history_len, horizon=data.horizon,
                              shard_size=data.shard_size, failure_rate=data.demo_failure_rate,
                              branch_rate=data.branch_rate, branch_failure_rate=data.branch_failure_rate,
-                             max_steps=env.max_steps, seed=cfg.seed, max_shards=max_shards)
+                             noise_rate=data.demo_noise_rate, max_steps=env.max_steps, seed=cfg.seed,
+                             max_shards=max_shards)
 
     def _pretrain(self) -> None:
         cfg = self.config
         demos = self.data_dir("demos")
-        key = fingerprint("pretrain", asdict(cfg.vlm), asdict(cfg.train_policy), cfg.seed, cfg.data.describe_rate,
+        key = fingerprint("pretrain", training_fields(cfg.vlm), asdict(cfg.train_policy), cfg.seed, cfg.data.describe_rate,
                           self._data_fingerprint("demos"))
         train_policy(VLMPolicy(cfg.vlm, seed=cfg.seed), self._policy_examples([(demos / "demos", "demos")]),
                      cfg.train_policy, self.checkpoint("pretrain"), key, seed=cfg.seed, run_config=cfg)
@@ -163,7 +169,7 @@ class Pipeline:
         """One round of post-training from the pre-trained weights on D ∪ D_1 (eq. 1)."""
         cfg = self.config
         demos, rollouts = self.data_dir("demos"), self.data_dir("rollouts")
-        key = fingerprint(name, asdict(cfg.vlm), asdict(cfg.train_posttrain), cfg.seed, cfg.data.describe_rate,
+        key = fingerprint(name, training_fields(cfg.vlm), asdict(cfg.train_posttrain), cfg.seed, cfg.data.describe_rate,
                           self._data_fingerprint("demos"), self._data_fingerprint("rollouts"),
                           self._model_fingerprint("pretrain"))
         dataset = self._policy_examples([(demos / "demos", "demos"), (rollouts / "propose", "propose"),
@@ -179,7 +185,7 @@ class Pipeline:
 
     def _critic(self) -> None:
         cfg = self.config
-        key = fingerprint("critic", asdict(cfg.critic), asdict(cfg.train_critic), cfg.seed,
+        key = fingerprint("critic", training_fields(cfg.critic), asdict(cfg.train_critic), cfg.seed,
                           self._data_fingerprint("demos"), self._data_fingerprint("rollouts"))
         sources = [self.data_dir("demos") / "critic", self.data_dir("rollouts") / "critic"]
         components.train_critic(Critic(cfg.critic, seed=cfg.seed), sources, cfg.train_critic,
@@ -187,7 +193,7 @@ class Pipeline:
 
     def _trigger(self) -> None:
         cfg = self.config
-        key = fingerprint("trigger", asdict(cfg.trigger), asdict(cfg.train_trigger), cfg.seed,
+        key = fingerprint("trigger", training_fields(cfg.trigger), asdict(cfg.train_trigger), cfg.seed,
                           self._data_fingerprint("rollouts"), self._model_fingerprint("posttrain"))
         out = self.checkpoint("trigger")
         if is_up_to_date(out, key):
@@ -202,7 +208,7 @@ class Pipeline:
 
     def _dynamics(self) -> None:
         cfg = self.config
-        key = fingerprint("dynamics", asdict(cfg.dynamics), asdict(cfg.train_dynamics), cfg.seed,
+        key = fingerprint("dynamics", training_fields(cfg.dynamics), asdict(cfg.train_dynamics), cfg.seed,
                           self._data_fingerprint("demos"), self._data_fingerprint("rollouts"))
         sources = [self.data_dir("demos") / "dynamics", self.data_dir("rollouts") / "dynamics"]
         components.train_dynamics(DiffusionDynamics(cfg.dynamics, seed=cfg.seed), sources, cfg.train_dynamics,
