@@ -1,7 +1,8 @@
 from vgmr.config import load_config
 from vgmr.env import Expert, State, Task, generate_task
-from vgmr.evaluation.accuracy import decision_kind, proposal_accuracy
-from vgmr.models import VLMPolicy
+from vgmr.evaluation.accuracy import decision_kind, describe_accuracy, expert_steps, proposal_accuracy
+from vgmr.models import VLMPolicy, describe_scene
+from vgmr.models.prompts import SCENE_FIELDS, scene_fields
 
 
 def test_decision_kinds():
@@ -44,3 +45,27 @@ def test_reflection_accuracy_separates_search_from_decoding():
     triggered = dataclasses.replace(planner, use_trigger=True)
     with pytest.raises(ValueError, match="use_trigger=False"):
         reflection_accuracy(ValueGuidedAgent(agent.policy, agent.dynamics, triggered, trigger=object()), [0], 1)
+
+
+class _Describer:
+    """Answers describe contexts from a list of prepared answers, in order."""
+
+    def __init__(self, answers):
+        self.answers = iter(answers)
+
+    def describe(self, contexts):
+        return [next(self.answers) for _ in contexts]
+
+
+def test_describe_accuracy_scores_each_field_of_the_description():
+    steps = list(expert_steps([0], 1, level="medium", image_size=32))
+    truths = [describe_scene(Expert(s.obs["task"]), s.obs["state"]) for s in steps]
+    assert list(scene_fields(truths[0])) == list(SCENE_FIELDS)
+    # right everywhere but the order on the first state; nothing parseable on the second
+    answers = [truths[0].rsplit(" : ", 1)[0] + " : wrong", "noise", *truths[2:]]
+    result = describe_accuracy(_Describer(answers), [0], 1, level="medium", image_size=32, batch_size=3)
+    n = len(steps)
+    assert result["n"] == n and result["bottom to top"] == (n - 2) / n and result["in hand"] == (n - 1) / n
+    cfg = load_config("smoke")
+    untrained = describe_accuracy(VLMPolicy(cfg.vlm), [0], 1, level="medium", image_size=cfg.env.image_size)
+    assert untrained["n"] == n and all(0 <= untrained[name] <= 1 for name in SCENE_FIELDS)

@@ -96,7 +96,10 @@ def test_the_validate_command_writes_every_model_s_metrics(trained, tmp_path):
     report = json.loads((trained.root / "validation.json").read_text())
     metrics = report["metrics"]
     assert report["git_revision"] and set(metrics) == {"pretrain", "posttrain", "reflectvlm", "reflection_oracle",
+                                                      "describe_pretrain", "describe_posttrain",
                                                       "critic", "trigger", "dynamics"}
+    assert metrics["describe_pretrain"]["n"] == metrics["pretrain"]["n_held"] + metrics["pretrain"]["n_pick"] + \
+        metrics["pretrain"]["n_unblock"]
     assert 0 <= metrics["pretrain"]["all"] <= 1 and metrics["critic"]["mae"] >= 0
     reflection = metrics["reflection_oracle"]
     assert 0 <= reflection["reflected_all"] <= 1 and reflection["best_path_all"] <= reflection["in_paths_all"]

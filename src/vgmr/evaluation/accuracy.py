@@ -3,7 +3,8 @@
 Split by the kind of decision, because they differ in difficulty: with a piece in
 hand ("held": insert, reorient or put down), choosing the next piece to pick up
 ("pick"), and choosing which blocking piece to take out first ("unblock"). The same walk
-measures reflection: what the agent's search finds and what its decoding makes of it.
+measures reflection: what the agent's search finds and what its decoding makes of it, and
+perception: which fields of `describe_scene` the policy reads off the images.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from vgmr.env import AssemblyEnv, Expert, State, generate_task
-from vgmr.models import Context, VLMPolicy
+from vgmr.models import Context, VLMPolicy, describe_scene
+from vgmr.models.prompts import SCENE_FIELDS, scene_fields
 from vgmr.planner.agent import ValueGuidedAgent
 
 KINDS = ("held", "pick", "unblock")
@@ -103,3 +105,20 @@ def reflection_accuracy(agent: ValueGuidedAgent, seeds: Iterable[int], n_configs
         total[step.kind] += 1
     result = {f"{name}_{kind}": share for name, right in counts.items() for kind, share in _shares(right, total).items()}
     return {**result, **{f"n_{kind}": total[kind] for kind in KINDS}}
+
+
+def describe_accuracy(policy: VLMPolicy, seeds: Iterable[int], n_configs: int, level: str = "hard",
+                      image_size: int = 96, batch_size: int = 16) -> dict[str, float]:
+    """Share of expert states where the policy's greedy description gets each field of
+    `describe_scene` exactly right ("off board", "in hand", "blocking", "bottom to top"),
+    with the number of states ("n"). Only meaningful for a policy trained on describe
+    examples (data.describe_rate > 0): the goal's order is what choosing the next piece needs."""
+    right, n = Counter(), 0
+    steps = expert_steps(seeds, n_configs, level, image_size)
+    while batch := list(islice(steps, batch_size)):
+        contexts = [Context(s.obs["goal_image"], s.obs["image"], colors=s.obs["colors"], describe=True) for s in batch]
+        for answer, step in zip(policy.describe(contexts), batch):
+            truth, said = scene_fields(describe_scene(Expert(step.obs["task"]), step.obs["state"])), scene_fields(answer)
+            right.update(name for name, value in truth.items() if said.get(name) == value)
+            n += 1
+    return {**{name: right[name] / max(n, 1) for name in SCENE_FIELDS}, "n": n}

@@ -43,6 +43,7 @@ REFLECT = (
 )
 DESCRIBE = "goal image : {image} current image : {image} pieces : {colors} . describe the images ? answer :"
 SCENE = "off board : {off_board} . in hand : {held} . blocking : {blocking} . bottom to top : {order}"
+SCENE_FIELDS = ("off board", "in hand", "blocking", "bottom to top")
 REFLECT_FUTURE = (
     "goal image : {image} current image : {image} pieces : {colors} . "
     "history : {history} . plan : {plan} . future image : {image} "
@@ -111,6 +112,17 @@ def describe_scene(expert: Expert, state: State) -> str:
     inserted, blockers = state.inserted(), set(expert.blockers(state))
     return SCENE.format(off_board=_join([c for c in order if c not in inserted]), held=state.held or NONE,
                         blocking=_join([c for c in order if c in blockers]), order=_join(order))
+
+
+def scene_fields(description: str) -> dict[str, str]:
+    """A `describe_scene` answer (or a model's attempt at one) as {field: value}, e.g.
+    {"off board": "red , blue", "in hand": "none", ...}; malformed parts are skipped."""
+    fields = {}
+    for part in description.split(" . "):
+        name, sep, value = part.partition(" : ")
+        if sep:
+            fields[name.strip()] = value.strip()
+    return fields
 
 
 def _join(actions: list[str]) -> str:

@@ -250,6 +250,17 @@ class VLMPolicy:
                 for rows, row_scores in zip(sequences, scores)]
 
     @torch.no_grad()
+    def describe(self, contexts: list[Context], max_new_tokens: int = 64) -> list[str]:
+        """Greedy free-text answers to describe contexts (`Context(describe=True)`): what
+        the vision tower reads off the images, to check against `describe_scene`."""
+        if not all(context.kind == "describe" for context in contexts):
+            raise ValueError("describe takes describe contexts only (Context(..., describe=True))")
+        batch = self.build_inputs(contexts)
+        out = self.model.generate(inputs_embeds=self.embed(batch), attention_mask=batch["attention_mask"],
+                                  max_new_tokens=max_new_tokens, do_sample=False)
+        return [self.decode_action(row) for row in out]  # (B, L) new tokens only, as inputs_embeds-only generate returns
+
+    @torch.no_grad()
     def hidden_state(self, contexts: list[Context], actions: list[str] | None = None) -> torch.Tensor:
         """Last-layer hidden state of the last output token of the proposal, (B, D).
 
