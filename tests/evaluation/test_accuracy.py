@@ -20,7 +20,7 @@ def test_decision_kinds():
 def test_accuracy_counts_every_expert_state():
     cfg = load_config("smoke")
     result = proposal_accuracy(VLMPolicy(cfg.vlm), [0], 1, level="medium", image_size=cfg.env.image_size)
-    assert 0 <= result["all"] <= 1
+    assert 0 <= result["all"] <= result["optimal_all"] <= 1  # the expert's action is optimal
     task = generate_task(0, level="medium")
     assert sum(result[f"n_{k}"] for k in ("held", "pick", "unblock")) == len(Expert(task).plan(State.initial(task)))
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vgmr.env import AssemblyEnv, Expert, State, generate_task
+from vgmr.evaluation.harness import one_step_advantage
 from vgmr.models import Context, VLMPolicy, describe_scene
 from vgmr.models.prompts import SCENE_FIELDS, scene_fields
 from vgmr.planner.agent import ValueGuidedAgent
@@ -70,15 +71,20 @@ def _shares(right: Counter, total: Counter) -> dict[str, float]:
 def proposal_accuracy(policy: VLMPolicy, seeds: Iterable[int], n_configs: int, level: str = "hard",
                       image_size: int = 96, batch_size: int = 16) -> dict[str, float]:
     """Share of expert states where the policy's top proposal is the expert's action, per
-    decision kind and over all ("all"), with the number of states ("n_<kind>")."""
-    right, total = Counter(), Counter()
+    decision kind and over all ("all"); the share where it is optimal ("optimal_<kind>": one
+    step closer to the goal, as the expert's action is, e.g. another piece that can go in
+    now), and the number of states ("n_<kind>")."""
+    right, optimal, total = Counter(), Counter(), Counter()
     steps = expert_steps(seeds, n_configs, level, image_size)
     while batch := list(islice(steps, batch_size)):
         contexts = [Context(s.obs["goal_image"], s.obs["image"], s.history, s.obs["colors"]) for s in batch]
         for proposal, step in zip(policy.propose(contexts, width=1), batch):
-            right[step.kind] += proposal.actions[0] == step.action
+            task, action = step.obs["task"], proposal.actions[0]
+            right[step.kind] += action == step.action
+            optimal[step.kind] += one_step_advantage(task, Expert(task), step.obs["state"], action) == 1
             total[step.kind] += 1
-    return {**_shares(right, total), **{f"n_{kind}": total[kind] for kind in KINDS}}
+    optimal_shares = {f"optimal_{kind}": share for kind, share in _shares(optimal, total).items()}
+    return {**_shares(right, total), **optimal_shares, **{f"n_{kind}": total[kind] for kind in KINDS}}
 
 
 def reflection_accuracy(agent: ValueGuidedAgent, seeds: Iterable[int], n_configs: int, level: str = "hard",
