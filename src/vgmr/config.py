@@ -138,16 +138,16 @@ class DataConfig:
     """initial configurations per demonstration task, 0 .. n_configs-1 (paper: 5)"""
     demo_failure_rate: float = 0.0
     """epsilon while the expert demonstrates; 0 keeps the demonstrations clean"""
-    demo_noise_rate: float = 0.0
-    """per demo step, probability of executing a non-expert action instead (DART); every row keeps the expert's label"""
+    demo_noise_rate: float = 0.25
+    """per demo step, probability of executing a non-expert action instead (DART); every row keeps the expert's label (paper: 0)"""
     branch_rate: float = 0.25
     """per demo step, probability of one extra non-executed transition (a non-expert or invalid action) for the dynamics data"""
     branch_failure_rate: float = 0.1
     """probability that a valid branch action fails, so the dynamics data shows failures"""
     history_len: int = 8
     """executed actions stored with each row (at least vlm.history_len, which the prompt shows)"""
-    horizon: int = 5
-    """H: steps of the executed plan a_{t:t+H-1} and of Δd^(H) = d(s_t) - d(s_{t+H}) (paper: 5)"""
+    horizon: int = 3
+    """H: steps of the executed plan a_{t:t+H-1} and of Δd^(H) = d(s_t) - d(s_{t+H}) (paper: 5); equal to planner.horizon"""
     p_learner: float = 0.5
     """p of Algorithm 1: probability of executing the learner's action rather than the expert's (not given in the paper)"""
     describe_rate: float = 0.5
@@ -169,7 +169,7 @@ class PlannerConfig:
     beam_width: int = 2
     """W: continuations each path proposes at every later depth; the K best of the K x W survive"""
     horizon: int = 3
-    """H: imagined steps per path (the paper: 5)"""
+    """H: imagined steps per path (the paper: 5); equal to data.horizon, the H of the feedback the policy was trained on"""
     n_base: int = 1
     """N: top paths by Δd that form the base set of the aggregation"""
     sigma: float = 1.0
@@ -300,13 +300,14 @@ PRESETS: dict[str, dict[str, Any]] = {
         "train_critic.batch_size": 8, "train_critic.max_epochs": 2,
         "train_trigger.batch_size": 8, "train_trigger.max_epochs": 2,
         "train_dynamics.batch_size": 8, "train_dynamics.max_epochs": 2,
-        "planner.horizon": 2, "planner.num_paths": 2, "planner.mcts_simulations": 4,
+        "planner.horizon": 2, "data.horizon": 2, "planner.num_paths": 2, "planner.mcts_simulations": 4,
     },
     "default": {},
     "paper": {
         "env.image_size": 128,
         # The paper's models, loaded from local checkpoint directories (no hub access).
         "data.n_train_tasks": 1000, "data.n_rollout_tasks": 1000, "data.shard_size": 50,
+        "data.horizon": 5, "planner.horizon": 5, "data.demo_noise_rate": 0.0,
         "vlm.pretrained_dir": "checkpoints/llava-1.5-13b-hf", "vlm.image_size": 128,
         "vlm.prompt_format": "USER: {prompt} ASSISTANT:", "vlm.dtype": "bfloat16",
         "critic.image_size": 128, "critic.hidden_sizes": [64, 128, 256, 512], "critic.embedding_size": 64,
@@ -383,6 +384,10 @@ def validate(config: Config) -> None:
     _validate_models(config)
     _validate_data(config)
     _validate_planner(config.planner)
+    if config.planner.horizon != config.data.horizon:
+        # "3 steps closer" must mean the same to the policy in training and in planning
+        raise ValueError(f"planner.horizon={config.planner.horizon} but data.horizon={config.data.horizon}: the "
+                         "reflect prompt's Δd is an H-step advantage; allowed: equal horizons")
     _validate_training(config)
 
 
