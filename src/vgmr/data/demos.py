@@ -5,7 +5,7 @@ One episode per (task seed, configuration): the expert acts until the board is a
 
 - `demos`: one row per step (goal image, current image, history, expert action, executed
   action, state, distance): the VLM's pre-training data;
-- `critic`: (I_t, I_{t+H'}, I_g, Δd) along the expert trajectory (Δd = H' without failures);
+- `critic`: (I_t, I_{t+H'}, I_g, Δd) along the trajectory (Δd = H' on clean demonstrations);
 - `dynamics`: every executed transition, plus random-action branches.
 
 Why branches: the planner's dynamics model imagines whatever the VLM proposes, which is
@@ -14,7 +14,8 @@ show it an invalid action (image unchanged) or a failure. So with probability
 `branch_rate` per step, one other action is applied to s_t by the rules, without being
 executed: half the time a valid non-expert action (the mistakes a trained policy makes),
 half the time any well-formed action of the task (mostly invalid ones). A valid branch
-fails with probability `branch_failure_rate` (a failed insert drops the piece lying). 
+fails with probability `branch_failure_rate` (a failed insert drops the piece lying).
+
 Why noise (DART, Laskey et al. 2017): a policy cloned from clean expert trajectories has
 never seen the state after its own mistake, nor an invalid action in its history, and it
 learns that "insert C" follows "pick up C" from the history text alone. With probability
