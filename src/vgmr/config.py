@@ -112,8 +112,8 @@ class DynamicsConfig:
     """ResNet layers per UNet block"""
     num_train_timesteps: int = 1000
     """diffusion steps of the DDPM training noise schedule"""
-    num_inference_steps: int = 10
-    """DDIM denoising steps per imagined image"""
+    num_inference_steps: int = 5
+    """DDIM denoising steps per imagined image (default: 5 images as well as 10 at half the cost, README)"""
     prediction_type: str = "epsilon"
     """what the UNet predicts: epsilon (the DDPM noise objective), v_prediction or sample"""
     cond_dropout: float = 0.1
