@@ -152,7 +152,7 @@ class DataConfig:
     """p of Algorithm 1: probability of executing the learner's action rather than the expert's (not given in the paper)"""
     describe_rate: float = 0.5
     """share of demonstration rows that also train the VLM to describe its images (off-board pieces, piece in hand, goal order); 0: none"""
-    n_rollout_tasks: int = 200
+    n_rollout_tasks: int = 400
     """post-training tasks (the first train seeds) the policy is rolled out on (paper: 1,000)"""
     n_rollout_configs: int = 1
     """initial configurations per rollout task (paper: one trajectory per task, 1k in all)"""
