@@ -39,8 +39,10 @@ def test_vgmr_summary_summarises_every_episode_file(tmp_path, capsys):
         cli.main(["summary", "--scale", "smoke", "--results", str(tmp_path)])
     pipeline = Pipeline(load_config("smoke", env__max_steps=2), tmp_path)
     experiments.run_methods(pipeline, [("random", "none")], [0, 1], n_configs=1)
+    (tmp_path / "smoke" / "episodes" / "mcts_none.csv").touch()  # an eval killed before its header
     cli.main(["summary", "--scale", "smoke", "--results", str(tmp_path)])
-    assert "| random | none | 2 | 0 (0-" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "| random | none | 2 | 0 (0-" in out and "| mcts |" not in out
 
 
 def test_without_run_missing_nothing_is_evaluated_and_finished_episodes_are_plotted(tmp_path):

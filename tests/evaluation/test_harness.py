@@ -55,6 +55,14 @@ def test_evaluate_appends_and_resumes(tmp_path):
     assert len(list(csv.DictReader(out.open()))) == 6
 
 
+def test_an_eval_killed_before_its_first_episode_resumes(tmp_path):
+    out = tmp_path / "episodes.csv"
+    out.touch()  # what a kill before the buffered header reached the disk left
+    evaluate(lambda: RandomAgent(seed=1), "random", "none", [0], 1, out, ENV)
+    rows = list(csv.DictReader(out.open()))
+    assert [(r["method"], r["task_seed"]) for r in rows] == [("random", "0")]
+
+
 def test_a_foreign_csv_is_refused(tmp_path):
     out = tmp_path / "other.csv"
     out.write_text("a,b\n1,2\n")

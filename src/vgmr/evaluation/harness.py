@@ -86,7 +86,7 @@ def run_episode(agent: Agent, task: Task, env_config: EnvConfig, reset_seed: int
 
 def finished_episodes(path: Path, method: str, dynamics: str) -> set[tuple[int, int]]:
     """(task_seed, config) pairs of `method` × `dynamics` already in the CSV at `path`."""
-    if not path.exists():
+    if not path.exists() or path.stat().st_size == 0:  # empty: killed before its header reached the disk
         return set()
     with path.open(newline="") as handle:
         reader = csv.DictReader(handle)
@@ -119,11 +119,12 @@ def evaluate(
     if not todo:
         return out
     agent = make_agent()
-    new_file = not out.exists()
+    new_file = not out.exists() or out.stat().st_size == 0
     with out.open("a", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=COLUMNS)
         if new_file:
             writer.writeheader()
+            handle.flush()
         for seed, config in tqdm(todo, desc=f"eval {method}/{dynamics}"):
             task = generate_task(seed, level=env_config.level, config=config)
             row = run_episode(agent, task, env_config, reset_seed=seed * 10 + config)
