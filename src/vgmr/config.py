@@ -473,6 +473,12 @@ def training_fields(section: Any) -> dict[str, Any]:
     return {name: value for name, value in dataclasses.asdict(section).items() if name not in skip}
 
 
+def with_inference_fields(stored: Any, run: Any) -> Any:
+    """A trained model's `stored` config with the `INFERENCE_FIELDS` of the `run`'s config:
+    the weights keep the settings they were trained with, use follows the run."""
+    return dataclasses.replace(stored, **{name: getattr(run, name) for name in type(stored).INFERENCE_FIELDS})
+
+
 def _validate_data(config: Config) -> None:
     """The data section: counts, probabilities, and a history long enough for the prompts."""
     data = config.data

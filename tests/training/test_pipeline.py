@@ -47,6 +47,7 @@ def test_inference_settings_retrain_nothing_and_reach_the_loaded_models(trained)
     dynamics = retuned.load_dynamics().config
     assert (dynamics.num_inference_steps, dynamics.guidance_scale) == (2, 3.0)
     assert retuned.load_policy("posttrain").config.num_candidates == 2
+    assert retuned.load_trigger().config.threshold == 0.9
 
 
 def test_a_stage_with_missing_input_names_the_file(tmp_path):

@@ -16,7 +16,6 @@ A stage whose input is missing stops before training and names the path.
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 from dataclasses import asdict
@@ -25,7 +24,7 @@ from pathlib import Path
 from torch.utils.data import ConcatDataset, Dataset
 
 from vgmr.agents import BCAgent
-from vgmr.config import Config, DynamicsConfig, training_fields
+from vgmr.config import Config, training_fields, with_inference_fields
 from vgmr.data import DataError, check_params, collect_demos, collect_rollouts, load_manifest
 from vgmr.models import Critic, Trigger, VLMPolicy
 from vgmr.models.dynamics import DiffusionDynamics
@@ -83,15 +82,17 @@ class Pipeline:
         return Critic.from_pretrained(self.checkpoint("critic") / "best")
 
     def load_trigger(self) -> Trigger:
+        """The trained trigger, exiting at this configuration's threshold."""
         self._model_fingerprint("trigger")
-        return Trigger.from_pretrained(self.checkpoint("trigger") / "best")
+        trigger = Trigger.from_pretrained(self.checkpoint("trigger") / "best")
+        trigger.config = with_inference_fields(trigger.config, self.config.trigger)
+        return trigger
 
     def load_dynamics(self) -> DiffusionDynamics:
         """The trained dynamics, sampling with this configuration's steps and guidance."""
         self._model_fingerprint("dynamics")
         dynamics = DiffusionDynamics.from_pretrained(self.checkpoint("dynamics") / "best")
-        sampling = {name: getattr(self.config.dynamics, name) for name in DynamicsConfig.INFERENCE_FIELDS}
-        dynamics.config = dataclasses.replace(dynamics.config, **sampling)
+        dynamics.config = with_inference_fields(dynamics.config, self.config.dynamics)
         return dynamics
 
     def run(self, stage: str) -> None:
