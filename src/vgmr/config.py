@@ -122,10 +122,12 @@ class DynamicsConfig:
     """classifier-free guidance on the action; 1 turns it off (one UNet pass per step instead of two)"""
     image_guidance_scale: float = 1.5
     """InstructPix2Pix only: guidance on the current image"""
-    dtype: str = "float32"
-    """parameter dtype: float32, bfloat16 or float16 (half precision for GPUs)"""
+    dtype: str = "bfloat16"
+    """dtype the UNet samples in: float32, bfloat16 (half the time on CPUs with AVX-512 BF16 / AMX, the same
+    PSNR, README) or float16 (GPUs); the pipeline trains float32 weights whatever this says"""
 
-    INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = ("num_inference_steps", "guidance_scale", "image_guidance_scale")
+    INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = (
+        "num_inference_steps", "guidance_scale", "image_guidance_scale", "dtype")
 
 
 @dataclass
@@ -467,7 +469,7 @@ def _validate_models(config: Config) -> None:
 def training_fields(section: Any) -> dict[str, Any]:
     """The fields of a component config that its training reads: what a stage's fingerprint
     hashes. A class's `INFERENCE_FIELDS` (the proposal width, the exit threshold, the
-    sampler's steps and guidance) change how a trained model is used, not its weights, so
+    sampler's steps, guidance and precision) change how a trained model is used, not its weights, so
     changing them retrains nothing."""
     skip = getattr(section, "INFERENCE_FIELDS", ())
     return {name: value for name, value in dataclasses.asdict(section).items() if name not in skip}

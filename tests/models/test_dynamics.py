@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from vgmr.evaluation.validation import psnr
 from vgmr.models import ACTIONS, DiffusionDynamics, Dynamics, InstructPix2PixDynamics, SimDynamics
 
 
@@ -55,8 +56,21 @@ def test_other_objectives_train(cfg, images, prediction_type):
     assert torch.isfinite(loss)
 
 
+def test_samples_in_its_dtype_close_to_float32(cfg, images):
+    full = DiffusionDynamics(dataclasses.replace(cfg.dynamics, dtype="float32"), seed=0)
+    half = DiffusionDynamics(dataclasses.replace(cfg.dynamics, dtype="float32"), seed=0)
+    half.sample_with(dataclasses.replace(cfg.dynamics, dtype="bfloat16", num_inference_steps=3))
+    assert half.unet.dtype == torch.bfloat16 and half.config.num_inference_steps == 3
+    current, actions = images(3, cfg.dynamics.image_size), ["pick up red", "insert blue", "done"]
+    full.config = dataclasses.replace(full.config, num_inference_steps=3)
+    ours, reference = (m.imagine(current, actions, generator=generator(0)) for m in (half, full))
+    assert (psnr(ours, reference) > 20).all()  # rounding, not a different image (26 dB measured)
+    assert not np.array_equal(ours, reference)
+
+
 def test_overfits_one_batch(cfg, images):
-    model = DiffusionDynamics(cfg.dynamics, seed=0)  # the DDPM noise (epsilon) objective
+    # the DDPM noise (epsilon) objective on float32 weights, as the pipeline trains
+    model = DiffusionDynamics(dataclasses.replace(cfg.dynamics, dtype="float32"), seed=0)
     size = cfg.dynamics.image_size
     current, following = images(4, size), images(4, size)
     actions = ["pick up red", "insert blue", "done", "reorient green"]

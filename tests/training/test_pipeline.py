@@ -3,9 +3,11 @@
 import json
 
 import pytest
+import torch
 
 from vgmr.config import load_config
 from vgmr.data import DataError
+from vgmr.models.common import CONFIG_FILE
 from vgmr.training.pipeline import STAGES, Pipeline
 
 
@@ -39,13 +41,15 @@ def test_inference_settings_retrain_nothing_and_reach_the_loaded_models(trained)
     outputs = sorted(p for p in trained.root.rglob("*") if p.is_file())
     stamps = {p: p.stat().st_mtime_ns for p in outputs}
     config = load_config("smoke", trigger__threshold=0.9, vlm__num_candidates=2,
-                         dynamics__num_inference_steps=2, dynamics__guidance_scale=3.0)
+                         dynamics__num_inference_steps=2, dynamics__guidance_scale=3.0, dynamics__dtype="float32")
     retuned = Pipeline(config, results=trained.root.parent)
     for stage in STAGES:
         retuned.run(stage)
     assert {p: p.stat().st_mtime_ns for p in outputs} == stamps  # nothing retrained
-    dynamics = retuned.load_dynamics().config
-    assert (dynamics.num_inference_steps, dynamics.guidance_scale) == (2, 3.0)
+    assert json.loads((trained.checkpoint("dynamics") / "best" / CONFIG_FILE).read_text())["dtype"] == "float32"
+    dynamics = retuned.load_dynamics()
+    assert (dynamics.config.num_inference_steps, dynamics.config.guidance_scale) == (2, 3.0)
+    assert dynamics.unet.dtype == torch.float32  # trained float32, smoke samples in bfloat16: the run's dtype
     assert retuned.load_policy("posttrain").config.num_candidates == 2
     assert retuned.load_trigger().config.threshold == 0.9
 

@@ -1,12 +1,13 @@
 """Model latencies at the `default` sizes (untrained weights: latency does not depend on them).
 
 VLM proposal (constrained beam search, W candidates) for 1 context and for K = 4 contexts
-batched, and diffusion `imagine` per image; each the median of a few timed runs after a
+batched, and diffusion `imagine` per image in float32 and in the default's dtype; each the median of a few timed runs after a
 warm-up run.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import statistics
 import time
 from typing import Callable
@@ -41,14 +42,16 @@ def run(repeats: int = 3, contexts: int = 4) -> list[tuple[str, float, str]]:
     one = median_seconds(lambda: policy.propose(batch[:1]), repeats)
     many = median_seconds(lambda: policy.propose(batch), repeats)
 
-    dynamics = DiffusionDynamics(config.dynamics, seed=config.seed)
-    actions = ["pick up red"] * contexts
-    generator = torch.Generator().manual_seed(config.seed)
-    imagine = median_seconds(lambda: dynamics.imagine(images[:contexts], actions, generator=generator), repeats)
-    steps = config.dynamics.num_inference_steps
-    return [
+    rows = [
         (f"VLM propose, 1 context, W={width}, {size}px", 1000 * one, "ms"),
         (f"VLM propose, K={contexts} contexts batched, W={width}, {size}px", 1000 * many, "ms"),
-        (f"diffusion imagine per image (batch {contexts}, {steps} DDIM steps, {size}px)",
-         1000 * imagine / contexts, "ms"),
     ]
+    actions = ["pick up red"] * contexts
+    steps = config.dynamics.num_inference_steps
+    for dtype in dict.fromkeys(("float32", config.dynamics.dtype)):  # the reference, then the default's
+        dynamics = DiffusionDynamics(dataclasses.replace(config.dynamics, dtype=dtype), seed=config.seed)
+        generator = torch.Generator().manual_seed(config.seed)
+        imagine = median_seconds(lambda: dynamics.imagine(images[:contexts], actions, generator=generator), repeats)
+        rows.append((f"diffusion imagine per image (batch {contexts}, {steps} DDIM steps, {size}px, {dtype})",
+                     1000 * imagine / contexts, "ms"))
+    return rows

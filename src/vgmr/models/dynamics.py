@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 from diffusers import DDIMScheduler, UNet2DConditionModel
 
-from vgmr.config import DynamicsConfig
+from vgmr.config import DynamicsConfig, with_inference_fields
 from vgmr.env.actions import COLORS, all_actions, parse_action
 from vgmr.models.common import (
     CONFIG_FILE, load_config_section, require_dir, resolve_device, resolve_dtype, save_config, seeded,
@@ -128,8 +128,15 @@ class DiffusionDynamics:
     def _place(self) -> None:
         dtype = resolve_dtype(self.config.dtype)
         self.unet.to(self.device).eval()
-        if dtype != torch.float32:  # a no-op cast would still make diffusers warn
+        if dtype != self.unet.dtype:  # a no-op cast would still make diffusers warn
             self.unet.to(dtype)
+
+    def sample_with(self, run: DynamicsConfig) -> "DiffusionDynamics":
+        """This model sampling as `run` says (its `INFERENCE_FIELDS`: steps, guidance, dtype);
+        the architecture stays the trained one."""
+        self.config = with_inference_fields(self.config, run)
+        self._place()
+        return self
 
     def parameters(self):
         return self.unet.parameters()

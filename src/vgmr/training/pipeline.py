@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from torch.utils.data import ConcatDataset, Dataset
@@ -89,11 +89,9 @@ class Pipeline:
         return trigger
 
     def load_dynamics(self) -> DiffusionDynamics:
-        """The trained dynamics, sampling with this configuration's steps and guidance."""
+        """The trained dynamics, sampling with this configuration's steps, guidance and dtype."""
         self._model_fingerprint("dynamics")
-        dynamics = DiffusionDynamics.from_pretrained(self.checkpoint("dynamics") / "best")
-        dynamics.config = with_inference_fields(dynamics.config, self.config.dynamics)
-        return dynamics
+        return DiffusionDynamics.from_pretrained(self.checkpoint("dynamics") / "best").sample_with(self.config.dynamics)
 
     def run(self, stage: str) -> None:
         if stage not in STAGES:
@@ -212,5 +210,7 @@ class Pipeline:
         key = fingerprint("dynamics", training_fields(cfg.dynamics), asdict(cfg.train_dynamics), cfg.seed,
                           self._data_fingerprint("demos"), self._data_fingerprint("rollouts"))
         sources = [self.data_dir("demos") / "dynamics", self.data_dir("rollouts") / "dynamics"]
-        components.train_dynamics(DiffusionDynamics(cfg.dynamics, seed=cfg.seed), sources, cfg.train_dynamics,
+        # float32 weights to train; `dynamics.dtype` is the precision it samples in (load_dynamics)
+        trainable = DiffusionDynamics(replace(cfg.dynamics, dtype="float32"), seed=cfg.seed)
+        components.train_dynamics(trainable, sources, cfg.train_dynamics,
                                   self.checkpoint("dynamics"), key, seed=cfg.seed, run_config=cfg)
