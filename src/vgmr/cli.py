@@ -123,23 +123,33 @@ def train(args: argparse.Namespace) -> int:
 
 def evaluate(args: argparse.Namespace) -> int:
     """Run one method on the listed task seeds; rows go to --out (finished episodes are skipped)."""
+    from functools import partial
+
     from accelerate import PartialState
 
     from vgmr.agents.factory import build_agent
     from vgmr.evaluation.harness import evaluate as run_evaluation
+    from vgmr.evaluation.harness import merge_parts
     from vgmr.seeds import load_seeds
     from vgmr.training.pipeline import Pipeline
 
     config = _load_config(args)
     pipeline = Pipeline(config, args.results)
     state = PartialState()  # under `accelerate launch`, each process takes every n-th episode
+    if state.num_processes > 1 and args.processes > 1:
+        raise SystemExit(f"vgmr eval: --processes {args.processes} under accelerate launch; allowed: 1 "
+                         f"(each of its {state.num_processes} processes is already one share)")
     out = Path(args.out)
-    if state.num_processes > 1:
-        out = out.with_name(f"{out.stem}.part{state.process_index}{out.suffix}")
     try:
-        run_evaluation(lambda: build_agent(args.method, args.dynamics, pipeline, seed=config.seed), args.method,
+        if state.is_main_process:
+            merge_parts(out)  # what an interrupted split evaluation left
+        state.wait_for_everyone()
+        run_evaluation(partial(build_agent, args.method, args.dynamics, pipeline, seed=config.seed), args.method,
                        args.dynamics, load_seeds(args.task_seeds), args.configs, out, config.env,
-                       shard=(state.process_index, state.num_processes))
+                       shard=(state.process_index, state.num_processes), processes=args.processes)
+        state.wait_for_everyone()
+        if state.is_main_process:
+            merge_parts(out)
     except (ValueError, FileNotFoundError) as error:
         raise SystemExit(f"vgmr eval: {error}") from None
     print(f"episodes of {args.method}/{args.dynamics} in {out}")
@@ -226,6 +236,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task-seeds", default="eval", help="seed file (or train / eval for seeds/<name>.txt)")
     p.add_argument("--configs", type=int, default=1, help="initial configurations 0..N-1 per task (paper: 5)")
     p.add_argument("--out", required=True, help="episode CSV to append to")
+    p.add_argument("--processes", type=int, default=1,
+                   help="CPU processes of one thread each to split the episodes over (2 on this 2-core machine)")
     _common(p)
     p.set_defaults(run=evaluate)
     p = commands.add_parser("validate", help="validation metrics of every trained model (validation.json)")

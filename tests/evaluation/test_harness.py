@@ -1,12 +1,13 @@
 import csv
 import json
+from functools import partial
 
 import pytest
 
 from vgmr.agents import RandomAgent
 from vgmr.config import EnvConfig
 from vgmr.env import Expert, generate_task
-from vgmr.evaluation.harness import evaluate, one_step_advantage, run_episode
+from vgmr.evaluation.harness import evaluate, merge_parts, one_step_advantage, part_path, run_episode
 
 ENV = EnvConfig(image_size=32, max_steps=30)
 
@@ -61,6 +62,37 @@ def test_an_eval_killed_before_its_first_episode_resumes(tmp_path):
     evaluate(lambda: RandomAgent(seed=1), "random", "none", [0], 1, out, ENV)
     rows = list(csv.DictReader(out.open()))
     assert [(r["method"], r["task_seed"]) for r in rows] == [("random", "0")]
+
+
+def episodes_in(path):
+    return [(int(r["task_seed"]), int(r["config"])) for r in csv.DictReader(path.open())]
+
+
+def test_a_share_skips_the_finished_episodes_and_writes_its_part(tmp_path):
+    out = tmp_path / "episodes.csv"
+    evaluate(lambda: RandomAgent(seed=1), "random", "none", [0], 1, out, ENV)
+    part = evaluate(lambda: RandomAgent(seed=1), "random", "none", [0, 1, 2, 3], 1, out, ENV, shard=(0, 2))
+    assert part == part_path(out, 0) and episodes_in(part) == [(2, 0)]  # seeds 0 and 2 are its share; 0 is done
+    assert episodes_in(out) == [(0, 0)]
+
+
+def test_parts_merge_once_even_when_a_merge_repeats(tmp_path):
+    out = tmp_path / "episodes.csv"
+    evaluate(lambda: RandomAgent(seed=1), "random", "none", [0, 1], 1, out, ENV)
+    stale = part_path(out, 1)
+    stale.write_text(out.read_text())  # a merge killed after appending, before deleting the part
+    evaluate(lambda: RandomAgent(seed=1), "random", "none", [0, 1, 2, 3], 1, out, ENV, shard=(1, 2))
+    merge_parts(out)
+    assert sorted(episodes_in(out)) == [(0, 0), (1, 0), (3, 0)] and not stale.exists()
+
+
+def test_processes_split_the_episodes_and_merge_them(tmp_path):
+    out = tmp_path / "episodes.csv"
+    evaluate(partial(RandomAgent, seed=1), "random", "none", [0, 1, 2], 1, out, ENV, processes=2)
+    assert sorted(episodes_in(out)) == [(0, 0), (1, 0), (2, 0)]
+    assert list(tmp_path.iterdir()) == [out]  # no part left
+    with pytest.raises(ValueError, match="processes=0; allowed: >= 1"):
+        evaluate(partial(RandomAgent, seed=1), "random", "none", [0], 1, out, ENV, processes=0)
 
 
 def test_a_foreign_csv_is_refused(tmp_path):

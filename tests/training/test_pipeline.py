@@ -74,9 +74,10 @@ def test_the_eval_command_runs_a_method_on_the_trained_checkpoints(trained, tmp_
     out = tmp_path / "episodes.csv"
     args = ["eval", "--scale", "smoke", "--results", str(trained.root.parent), "--task-seeds", str(seeds),
             "--out", str(out), "--set", "env__max_steps=3"]
-    assert main([*args, "--method", "ours", "--dynamics", "sim"]) == 0
+    assert main([*args, "--method", "ours", "--dynamics", "sim", "--processes", "2"]) == 0
     rows = list(csv.DictReader(out.open()))
     assert [(r["method"], r["dynamics"], int(r["steps"])) for r in rows] == [("ours", "sim", 3)] * 2
+    assert sorted(int(r["task_seed"]) for r in rows) == [1000003, 1000007]  # one a process, merged
     with pytest.raises(SystemExit, match="needs --dynamics"):
         main([*args, "--method", "reflectvlm"])
 

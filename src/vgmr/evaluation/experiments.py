@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
+from functools import partial
 from pathlib import Path
 
 import pandas as pd
@@ -37,13 +38,14 @@ def episodes_path(pipeline: Pipeline, method: str, dynamics: str) -> Path:
 
 
 def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequence[int], n_configs: int,
-                skip_unavailable: bool = True, run_missing: bool = True) -> pd.DataFrame:
+                skip_unavailable: bool = True, run_missing: bool = True, processes: int = 1) -> pd.DataFrame:
     """Evaluate every (method, dynamics) in `runs` on `seeds` x configurations; their summary.
 
     Methods that do not imagine take dynamics "none". An unavailable method (the
     zero-shot endpoint unset) is reported and skipped when `skip_unavailable`.
     `run_missing=False` evaluates nothing: it summarises the episodes already run
-    (`make figures`), and a method with none is reported and left out.
+    (`make figures`), and a method with none is reported and left out. `processes`
+    splits each method's episodes over that many single-threaded CPU processes.
     The summary returned covers exactly the episodes asked for, so that a figure on
     fewer tasks compares like with like; `summary.csv` covers every episode each
     file holds (see `record_summary`).
@@ -61,8 +63,8 @@ def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequ
                 print(f"skipped {method}/{dynamics}: no episodes in {out} yet")
             continue
         try:
-            evaluate(lambda: build_agent(method, dynamics, pipeline, seed=pipeline.config.seed), method, dynamics,
-                     seeds, n_configs, out, pipeline.config.env)
+            evaluate(partial(build_agent, method, dynamics, pipeline, seed=pipeline.config.seed), method, dynamics,
+                     seeds, n_configs, out, pipeline.config.env, processes=processes)
         except Unavailable as error:
             if not skip_unavailable:
                 raise

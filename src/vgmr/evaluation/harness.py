@@ -96,6 +96,30 @@ def finished_episodes(path: Path, method: str, dynamics: str) -> set[tuple[int, 
         return {(int(r["task_seed"]), int(r["config"])) for r in reader if r["method"] == method and r["dynamics"] == dynamics}
 
 
+def part_path(out: Path, index: int) -> Path:
+    """The episode file process `index` of a split evaluation appends to, until `merge_parts`."""
+    return out.with_name(f"{out.stem}.part{index}{out.suffix}")
+
+
+def merge_parts(out: Path) -> Path:
+    """Append to `out` the episodes of its part files that it lacks, then delete the parts;
+    a merge interrupted between the two repeats itself harmlessly."""
+    for part in sorted(out.parent.glob(f"{out.stem}.part*{out.suffix}")):
+        if part.stat().st_size > 0:  # empty: killed before its header reached the disk
+            with part.open(newline="") as handle:
+                rows = list(csv.DictReader(handle))
+            have = {(m, d): finished_episodes(out, m, d) for m, d in {(r["method"], r["dynamics"]) for r in rows}}
+            new_file = not out.exists() or out.stat().st_size == 0
+            with out.open("a", newline="") as handle:
+                writer = csv.DictWriter(handle, fieldnames=COLUMNS)
+                if new_file:
+                    writer.writeheader()
+                writer.writerows(r for r in rows
+                                 if (int(r["task_seed"]), int(r["config"])) not in have[r["method"], r["dynamics"]])
+        part.unlink()
+    return out
+
+
 def evaluate(
     make_agent: Callable[[], Agent],
     method: str,
@@ -105,29 +129,61 @@ def evaluate(
     out: str | Path,
     env_config: EnvConfig,
     shard: tuple[int, int] = (0, 1),
+    processes: int = 1,
 ) -> Path:
     """Run `method` on every (seed, config) not yet in `out`, appending a row per episode.
 
-    `shard = (index, count)` keeps every count-th episode, so that processes of an
-    `accelerate launch` split the work; each should write its own `out`.
+    `shard = (index, count)` with count > 1 keeps every count-th episode not in `out` and
+    appends it to `part_path(out, index)`, so that processes of an `accelerate launch`
+    split the work; `merge_parts` joins them. `processes` > 1 does that here, with spawned
+    processes of one thread each: on a CPU two single-threaded processes use two cores
+    better than one process's two threads. `make_agent` must then pickle (a
+    `functools.partial` of a module-level function, not a lambda).
     """
+    if processes < 1:
+        raise ValueError(f"processes={processes}; allowed: >= 1")
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    done = finished_episodes(out, method, dynamics)
-    episodes = [(s, c) for s in task_seeds for c in range(n_configs)][shard[0]::shard[1]]
+    if processes > 1:
+        return _evaluate_in_processes(make_agent, method, dynamics, list(task_seeds), n_configs, out, env_config,
+                                      processes)
+    index, count = shard
+    if count == 1:
+        merge_parts(out)  # what an interrupted split evaluation left
+    target = out if count == 1 else part_path(out, index)
+    done = finished_episodes(out, method, dynamics) | finished_episodes(target, method, dynamics)
+    episodes = [(s, c) for s in task_seeds for c in range(n_configs)][index::count]
     todo = [e for e in episodes if e not in done]
     if not todo:
-        return out
+        return target
     agent = make_agent()
-    new_file = not out.exists() or out.stat().st_size == 0
-    with out.open("a", newline="") as handle:
+    new_file = not target.exists() or target.stat().st_size == 0
+    with target.open("a", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=COLUMNS)
         if new_file:
             writer.writeheader()
             handle.flush()
-        for seed, config in tqdm(todo, desc=f"eval {method}/{dynamics}"):
+        for seed, config in tqdm(todo, desc=f"eval {method}/{dynamics}" + (f" {index + 1}/{count}" if count > 1 else "")):
             task = generate_task(seed, level=env_config.level, config=config)
             row = run_episode(agent, task, env_config, reset_seed=seed * 10 + config)
             writer.writerow({"method": method, "dynamics": dynamics, "task_seed": seed, "config": config, **row})
             handle.flush()  # an interruption loses at most the episode in flight
-    return out
+    return target
+
+
+def _evaluate_in_processes(make_agent: Callable[[], Agent], method: str, dynamics: str, task_seeds: list[int],
+                           n_configs: int, out: Path, env_config: EnvConfig, processes: int) -> Path:
+    """`evaluate` split over `processes` spawned single-threaded processes, then merged into `out`."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    import torch
+
+    merge_parts(out)
+    with ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=torch.set_num_threads, initargs=(1,)) as pool:
+        jobs = [pool.submit(evaluate, make_agent, method, dynamics, task_seeds, n_configs, out, env_config,
+                            shard=(index, processes)) for index in range(processes)]
+        for job in jobs:
+            job.result()  # a failed process raises its error here
+    return merge_parts(out)
