@@ -1,8 +1,8 @@
 """Model latencies at the `default` sizes (untrained weights: latency does not depend on them).
 
 VLM proposal (constrained beam search, W candidates) for 1 context and for K = 4 contexts
-batched, and diffusion `imagine` per image in float32 and in the default's dtype; each the median of a few timed runs after a
-warm-up run.
+batched, and diffusion `imagine` per image in float32 and in the default's dtype; each the
+median of a few timed runs after a warm-up run.
 """
 
 from __future__ import annotations

@@ -136,8 +136,8 @@ def evaluate(
     `shard = (index, count)` with count > 1 keeps every count-th episode not in `out` and
     appends it to `part_path(out, index)`, so that processes of an `accelerate launch`
     split the work; `merge_parts` joins them. `processes` > 1 does that here, with spawned
-    processes of one thread each: on a CPU two single-threaded processes use two cores
-    better than one process's two threads. `make_agent` must then pickle (a
+    processes of one thread each (on a CPU, one core an evaluation: the condition the
+    default run's seconds per step were measured in). `make_agent` must then pickle (a
     `functools.partial` of a module-level function, not a lambda).
     """
     if processes < 1:
