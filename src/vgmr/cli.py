@@ -140,15 +140,16 @@ def evaluate(args: argparse.Namespace) -> int:
         raise SystemExit(f"vgmr eval: --processes {args.processes} under accelerate launch; allowed: 1 "
                          f"(each of its {state.num_processes} processes is already one share)")
     out = Path(args.out)
+    shared = state.num_processes > 1  # its processes share `out`: the main one merges their parts, before and after
     try:
-        if state.is_main_process:
-            merge_parts(out)  # what an interrupted split evaluation left
+        if shared and state.is_main_process:
+            merge_parts(out)  # what an interrupted run left
         state.wait_for_everyone()
         run_evaluation(partial(build_agent, args.method, args.dynamics, pipeline, seed=config.seed), args.method,
                        args.dynamics, load_seeds(args.task_seeds), args.configs, out, config.env,
                        shard=(state.process_index, state.num_processes), processes=args.processes)
         state.wait_for_everyone()
-        if state.is_main_process:
+        if shared and state.is_main_process:
             merge_parts(out)
     except (ValueError, FileNotFoundError) as error:
         raise SystemExit(f"vgmr eval: {error}") from None

@@ -123,8 +123,8 @@ class DynamicsConfig:
     image_guidance_scale: float = 1.5
     """InstructPix2Pix only: guidance on the current image"""
     dtype: str = "bfloat16"
-    """dtype the UNet samples in: float32, bfloat16 (half the time on CPUs with AVX-512 BF16 / AMX, the same
-    PSNR, README) or float16 (GPUs); the pipeline trains float32 weights whatever this says"""
+    """dtype the UNet samples in: float32, bfloat16 (1.5-2.3x faster on CPUs with AVX-512 BF16 / AMX, the
+    same PSNR, README) or float16 (GPUs); the pipeline trains float32 weights whatever this says"""
 
     INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = (
         "num_inference_steps", "guidance_scale", "image_guidance_scale", "dtype")
