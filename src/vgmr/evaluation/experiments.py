@@ -16,7 +16,7 @@ from pathlib import Path
 import pandas as pd
 
 from vgmr.agents.factory import DYNAMICS, METHODS, USES_DYNAMICS, build_agent
-from vgmr.evaluation.harness import COLUMNS, evaluate
+from vgmr.evaluation.harness import COLUMNS, evaluate, has_no_episodes
 from vgmr.evaluation.summary import SUMMARY_COLUMNS, summarize
 from vgmr.provenance import run_info, write_json_atomic
 from vgmr.training.pipeline import Pipeline
@@ -79,7 +79,7 @@ def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequ
 
 
 def _read_episodes(paths: Sequence[Path]) -> pd.DataFrame:
-    frames = [pd.read_csv(p) for p in paths if p.stat().st_size > 0]  # empty: an eval killed before its header
+    frames = [pd.read_csv(p) for p in paths if not has_no_episodes(p)]
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=list(COLUMNS))
 
 

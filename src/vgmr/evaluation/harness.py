@@ -16,7 +16,8 @@ from __future__ import annotations
 import csv
 import json
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -84,16 +85,44 @@ def run_episode(agent: Agent, task: Task, env_config: EnvConfig, reset_seed: int
     }
 
 
-def finished_episodes(path: Path, method: str, dynamics: str) -> set[tuple[int, int]]:
-    """(task_seed, config) pairs of `method` × `dynamics` already in the CSV at `path`."""
-    if not path.exists() or path.stat().st_size == 0:  # empty: killed before its header reached the disk
+def has_no_episodes(path: Path) -> bool:
+    """Missing, or empty: an eval killed before its header reached the disk."""
+    return not path.exists() or path.stat().st_size == 0
+
+
+def _episode_keys(path: Path) -> set[tuple[str, str, int, int]]:
+    """(method, dynamics, task_seed, config) of every row of the episode file at `path`."""
+    if has_no_episodes(path):
         return set()
     with path.open(newline="") as handle:
         reader = csv.DictReader(handle)
         missing = set(COLUMNS) - set(reader.fieldnames or ())
         if missing:
             raise ValueError(f"{path}: not an episode file of this harness; missing columns {sorted(missing)}")
-        return {(int(r["task_seed"]), int(r["config"])) for r in reader if r["method"] == method and r["dynamics"] == dynamics}
+        return {(r["method"], r["dynamics"], int(r["task_seed"]), int(r["config"])) for r in reader}
+
+
+def finished_episodes(path: Path, method: str, dynamics: str) -> set[tuple[int, int]]:
+    """(task_seed, config) pairs of `method` × `dynamics` already in the CSV at `path`."""
+    return {(s, c) for m, d, s, c in _episode_keys(path) if (m, d) == (method, dynamics)}
+
+
+@contextmanager
+def _appending(path: Path) -> Iterator[Callable[[dict[str, Any]], None]]:
+    """`write(row)` appending episode rows to `path` (after a header when it has none), each
+    flushed to disk, so that an interruption loses at most the row in flight."""
+    new_file = has_no_episodes(path)
+    with path.open("a", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=COLUMNS)
+        if new_file:
+            writer.writeheader()
+            handle.flush()
+
+        def write(row: dict[str, Any]) -> None:
+            writer.writerow(row)
+            handle.flush()
+
+        yield write
 
 
 def part_path(out: Path, index: int) -> Path:
@@ -105,17 +134,12 @@ def merge_parts(out: Path) -> Path:
     """Append to `out` the episodes of its part files that it lacks, then delete the parts;
     a merge interrupted between the two repeats itself harmlessly."""
     for part in sorted(out.parent.glob(f"{out.stem}.part*{out.suffix}")):
-        if part.stat().st_size > 0:  # empty: killed before its header reached the disk
-            with part.open(newline="") as handle:
-                rows = list(csv.DictReader(handle))
-            have = {(m, d): finished_episodes(out, m, d) for m, d in {(r["method"], r["dynamics"]) for r in rows}}
-            new_file = not out.exists() or out.stat().st_size == 0
-            with out.open("a", newline="") as handle:
-                writer = csv.DictWriter(handle, fieldnames=COLUMNS)
-                if new_file:
-                    writer.writeheader()
-                writer.writerows(r for r in rows
-                                 if (int(r["task_seed"]), int(r["config"])) not in have[r["method"], r["dynamics"]])
+        if not has_no_episodes(part):
+            have = _episode_keys(out)
+            with part.open(newline="") as handle, _appending(out) as write:
+                for row in csv.DictReader(handle):
+                    if (row["method"], row["dynamics"], int(row["task_seed"]), int(row["config"])) not in have:
+                        write(row)
         part.unlink()
     return out
 
@@ -157,17 +181,11 @@ def evaluate(
     if not todo:
         return target
     agent = make_agent()
-    new_file = not target.exists() or target.stat().st_size == 0
-    with target.open("a", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=COLUMNS)
-        if new_file:
-            writer.writeheader()
-            handle.flush()
+    with _appending(target) as write:
         for seed, config in tqdm(todo, desc=f"eval {method}/{dynamics}" + (f" {index + 1}/{count}" if count > 1 else "")):
             task = generate_task(seed, level=env_config.level, config=config)
             row = run_episode(agent, task, env_config, reset_seed=seed * 10 + config)
-            writer.writerow({"method": method, "dynamics": dynamics, "task_seed": seed, "config": config, **row})
-            handle.flush()  # an interruption loses at most the episode in flight
+            write({"method": method, "dynamics": dynamics, "task_seed": seed, "config": config, **row})
     return target
 
 
