@@ -127,7 +127,7 @@ def evaluate(args: argparse.Namespace) -> int:
 
     from accelerate import PartialState
 
-    from vgmr.agents.factory import build_agent
+    from vgmr.agents.factory import agent_record, build_agent
     from vgmr.evaluation.harness import evaluate as run_evaluation
     from vgmr.evaluation.harness import merge_parts
     from vgmr.seeds import load_seeds
@@ -145,9 +145,11 @@ def evaluate(args: argparse.Namespace) -> int:
         if shared and state.is_main_process:
             merge_parts(out)  # what an interrupted run left
         state.wait_for_everyone()
-        run_evaluation(partial(build_agent, args.method, args.dynamics, pipeline, seed=config.seed), args.method,
-                       args.dynamics, load_seeds(args.task_seeds), args.configs, out, config.env,
-                       shard=(state.process_index, state.num_processes), processes=args.processes)
+        agent = (args.method, args.dynamics, pipeline)
+        run_evaluation(partial(build_agent, *agent, seed=config.seed), args.method, args.dynamics,
+                       load_seeds(args.task_seeds), args.configs, out, config.env,
+                       shard=(state.process_index, state.num_processes), processes=args.processes,
+                       make_record=partial(agent_record, *agent, seed=config.seed))
         state.wait_for_everyone()
         if shared and state.is_main_process:
             merge_parts(out)

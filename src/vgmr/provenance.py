@@ -40,9 +40,9 @@ def write_json_atomic(path: str | Path, data: Any) -> None:
 def run_info(config: Any, **extra: Any) -> dict[str, Any]:
     """The record saved beside a result: config (a dict or an object with `to_dict`), revision, time."""
     config_dict = config.to_dict() if hasattr(config, "to_dict") else config
-    return {
-        "config": config_dict,
-        "git_revision": git_revision(),
-        "written_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        **extra,
-    }
+    return {"config": config_dict, **stamp(), **extra}
+
+
+def stamp() -> dict[str, str]:
+    """The git revision and the time, for a record that carries its own configuration."""
+    return {"git_revision": git_revision(), "written_at": datetime.now(timezone.utc).isoformat(timespec="seconds")}

@@ -7,7 +7,9 @@ import pytest
 from vgmr.agents import RandomAgent
 from vgmr.config import EnvConfig
 from vgmr.env import Expert, generate_task
-from vgmr.evaluation.harness import evaluate, merge_parts, one_step_advantage, part_path, run_episode
+from vgmr.evaluation.harness import (
+    evaluate, merge_parts, one_step_advantage, part_path, record_path, run_episode,
+)
 
 ENV = EnvConfig(image_size=32, max_steps=30)
 
@@ -93,6 +95,25 @@ def test_processes_split_the_episodes_and_merge_them(tmp_path):
     assert list(tmp_path.iterdir()) == [out]  # no part left
     with pytest.raises(ValueError, match="processes=0; allowed: >= 1"):
         evaluate(partial(RandomAgent, seed=1), "random", "none", [0], 1, out, ENV, processes=0)
+
+
+def test_a_file_never_mixes_episodes_of_two_configurations(tmp_path):
+    out = tmp_path / "episodes.csv"
+    run = partial(evaluate, partial(RandomAgent, seed=1), "random", "none", n_configs=1, out=out, env_config=ENV)
+    threshold = {"config": {"trigger": {"threshold": 0.5}}}
+    run([0], make_record=lambda: threshold)
+    assert json.loads(record_path(out).read_text())["random/none"]["record"] == threshold
+    run([0, 1], make_record=lambda: threshold)  # the same configuration resumes
+    written = out.read_text()
+
+    with pytest.raises(ValueError, match=r"\(config.trigger.threshold: 0.5 -> 0.4\); move .*episodes.csv aside"):
+        run([0, 1, 2], make_record=lambda: {"config": {"trigger": {"threshold": 0.4}}})
+    assert out.read_text() == written  # nothing run, nothing lost
+    run([0, 1], make_record=lambda: {"config": {}})  # nothing left to run: nothing to mix
+
+    record_path(out).unlink()
+    with pytest.raises(ValueError, match="no record"):
+        run([0, 1, 2], make_record=lambda: threshold)
 
 
 def test_a_foreign_csv_is_refused(tmp_path):

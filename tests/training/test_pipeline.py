@@ -82,6 +82,23 @@ def test_the_eval_command_runs_a_method_on_the_trained_checkpoints(trained, tmp_
         main([*args, "--method", "reflectvlm"])
 
 
+def test_an_agent_s_record_names_the_checkpoints_it_loads_and_the_settings_it_reads(trained, monkeypatch):
+    from vgmr.agents.factory import METHODS, agent_record, build_agent
+
+    loaded = []
+    fingerprint = Pipeline.model_fingerprint
+    monkeypatch.setattr(Pipeline, "model_fingerprint", lambda self, name: loaded.append(name) or fingerprint(self, name))
+    for method in (m for m in METHODS if m != "zero_shot"):  # zero_shot needs an endpoint and loads nothing
+        loaded.clear()
+        build_agent(method, "diffusion", trained)
+        assert sorted(agent_record(method, "diffusion", trained)["models"]) == sorted(set(loaded)), method
+
+    retuned = Pipeline(load_config("smoke", trigger__threshold=0.9), results=trained.root.parent)
+    assert agent_record("ours", "sim", retuned)["config"]["trigger"]["threshold"] == 0.9
+    assert agent_record("ours", "sim", retuned) != agent_record("ours", "sim", trained)
+    assert agent_record("bc", "none", retuned) == agent_record("bc", "none", trained)
+
+
 def test_trigger_data_is_a_stored_dataset_with_one_row_per_proposal(trained):
     from vgmr.data import read_dataset
 

@@ -45,12 +45,16 @@ DYNAMICS = ("sim", "diffusion")
 USES_DYNAMICS = ("reflectvlm", *OURS)
 
 
-def build_agent(method: str, dynamics: str, pipeline: Pipeline, seed: int = 0) -> Agent:
-    """The agent of `method` (with `dynamics` where it imagines) from `pipeline`'s checkpoints."""
+def _check(method: str, dynamics: str) -> None:
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; allowed: {', '.join(METHODS)}")
     if method in USES_DYNAMICS and dynamics not in DYNAMICS:
         raise ValueError(f"method {method!r} needs --dynamics; allowed: {', '.join(DYNAMICS)}")
+
+
+def build_agent(method: str, dynamics: str, pipeline: Pipeline, seed: int = 0) -> Agent:
+    """The agent of `method` (with `dynamics` where it imagines) from `pipeline`'s checkpoints."""
+    _check(method, dynamics)
     config = pipeline.config
     if method == "random":
         return RandomAgent(seed)
@@ -72,6 +76,44 @@ def build_agent(method: str, dynamics: str, pipeline: Pipeline, seed: int = 0) -
     trigger = pipeline.load_trigger() if planner.use_trigger else None
     return ValueGuidedAgent(pipeline.load_policy("posttrain"), model, planner, critic=critic, trigger=trigger,
                             trigger_threshold=config.trigger.threshold)
+
+
+def models_used(method: str, dynamics: str, pipeline: Pipeline) -> list[str]:
+    """The pipeline stages whose checkpoints `build_agent` loads for `method`."""
+    _check(method, dynamics)
+    if method in ("random", "zero_shot"):
+        return []
+    if method in ("mcts", "bc"):
+        return ["pretrain"]
+    if method == "ours_proposal_only":
+        return ["posttrain"]
+    imagined = ["dynamics"] if dynamics == "diffusion" else []
+    if method == "reflectvlm":
+        return ["reflectvlm", *imagined]
+    planner = dataclasses.replace(pipeline.config.planner, **OURS[method])
+    return ["posttrain", *(["critic"] if planner.value == "critic" else []),
+            *(["trigger"] if planner.use_trigger else []), *imagined]
+
+
+# The config section of each stage's model (its inference fields reach the loaded model).
+MODEL_SECTIONS = {"pretrain": "vlm", "posttrain": "vlm", "reflectvlm": "vlm", "critic": "critic",
+                  "trigger": "trigger", "dynamics": "dynamics"}
+
+
+def agent_record(method: str, dynamics: str, pipeline: Pipeline, seed: int = 0) -> dict:
+    """What the episodes of `build_agent(method, dynamics, pipeline, seed)` depend on: the
+    config sections it reads and the fingerprints of the checkpoints it loads (which hash
+    their training config and data). Episodes with equal records are comparable."""
+    config = pipeline.config.to_dict()
+    models = models_used(method, dynamics, pipeline)
+    sections = {"env", *(MODEL_SECTIONS[name] for name in models)}
+    if method not in ("random", "zero_shot", "bc", "ours_proposal_only"):
+        sections.add("planner")
+    if method == "zero_shot":
+        sections.add("zero_shot")
+    return {"method": method, "dynamics": dynamics, "seed": seed,
+            "config": {name: config[name] for name in sorted(sections)},
+            "models": {name: pipeline.model_fingerprint(name) for name in models}}
 
 
 def _dynamics(kind: str, pipeline: Pipeline):

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from vgmr.agents.factory import DYNAMICS, METHODS, USES_DYNAMICS, build_agent
+from vgmr.agents.factory import DYNAMICS, METHODS, USES_DYNAMICS, agent_record, build_agent
 from vgmr.evaluation.harness import COLUMNS, evaluate, has_no_episodes
 from vgmr.evaluation.summary import SUMMARY_COLUMNS, summarize
 from vgmr.provenance import run_info, write_json_atomic
@@ -63,8 +63,10 @@ def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequ
                 print(f"skipped {method}/{dynamics}: no episodes in {out} yet")
             continue
         try:
-            evaluate(partial(build_agent, method, dynamics, pipeline, seed=pipeline.config.seed), method, dynamics,
-                     seeds, n_configs, out, pipeline.config.env, processes=processes)
+            agent = (method, dynamics, pipeline)
+            evaluate(partial(build_agent, *agent, seed=pipeline.config.seed), method, dynamics, seeds, n_configs, out,
+                     pipeline.config.env, processes=processes,
+                     make_record=partial(agent_record, *agent, seed=pipeline.config.seed))
         except Unavailable as error:
             if not skip_unavailable:
                 raise

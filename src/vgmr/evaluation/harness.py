@@ -9,6 +9,11 @@ JSON of every step where reflection changed the proposal, with the true one-step
 advantage d(s) - d(s') of the proposed and of the final action from the simulator.
 The CSV is appended episode by episode, so an interrupted run loses at most the
 episode in flight; finished episodes are skipped on restart.
+
+Beside it, `<out>.run.json` keeps per method × dynamics the record of what its episodes
+depend on (config sections, checkpoint fingerprints: `agents.factory.agent_record`) with
+the git revision; a run that would append episodes of a different record stops instead,
+so that one file never mixes two configurations.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from vgmr.agents.base import Agent
 from vgmr.config import EnvConfig
 from vgmr.env import ActionParseError, AssemblyEnv, Expert, State, Task, generate_task, parse_action
 from vgmr.env.rules import transition
+from vgmr.provenance import stamp, write_json_atomic
 
 COLUMNS = (
     "method", "dynamics", "task_seed", "config", "success", "steps", "sec_per_step",
@@ -125,6 +131,36 @@ def _appending(path: Path) -> Iterator[Callable[[dict[str, Any]], None]]:
         yield write
 
 
+def record_path(out: Path) -> Path:
+    """The file beside the episode file `out` that keeps its runs' records."""
+    return out.with_name(f"{out.stem}.run.json")
+
+
+def check_record(out: Path, method: str, dynamics: str, record: dict[str, Any]) -> None:
+    """Keep `record` for the `method` × `dynamics` episodes of `out`, or stop when they
+    were run with another one (naming the fields that differ)."""
+    path, key = record_path(out), f"{method}/{dynamics}"
+    records = json.loads(path.read_text()) if path.exists() else {}
+    if key in records:
+        changed = _differences(records[key]["record"], record)
+        if changed:
+            raise ValueError(f"{out}: its {key} episodes were run with another configuration ({'; '.join(changed)}); "
+                             f"move {out} aside or pass another output file")
+        return
+    if finished_episodes(out, method, dynamics):
+        raise ValueError(f"{out}: its {key} episodes have no record in {path}, so the configuration they were run "
+                         f"with is unknown; move {out} aside or pass another output file")
+    write_json_atomic(path, {**records, key: {"record": record, **stamp()}})
+
+
+def _differences(old: Any, new: Any, prefix: str = "") -> list[str]:
+    """'field: old -> new' for every leaf where two nested dicts differ."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        return [line for name in sorted(set(old) | set(new))
+                for line in _differences(old.get(name), new.get(name), f"{prefix}{name}.")]
+    return [] if old == new else [f"{prefix.rstrip('.')}: {old!r} -> {new!r}"]
+
+
 def part_path(out: Path, index: int) -> Path:
     """The episode file process `index` of a split evaluation appends to, until `merge_parts`."""
     return out.with_name(f"{out.stem}.part{index}{out.suffix}")
@@ -154,8 +190,13 @@ def evaluate(
     env_config: EnvConfig,
     shard: tuple[int, int] = (0, 1),
     processes: int = 1,
+    make_record: Callable[[], dict[str, Any]] | None = None,
 ) -> Path:
     """Run `method` on every (seed, config) not yet in `out`, appending a row per episode.
+
+    `make_record()` (what the episodes depend on) is checked against `out`'s before the
+    first episode runs (`check_record`); None checks nothing. It is called, like
+    `make_agent`, only when an episode is left to run.
 
     `shard = (index, count)` with count > 1 keeps every count-th episode not in `out` and
     appends it to `part_path(out, index)`, so that processes of an `accelerate launch`
@@ -170,7 +211,7 @@ def evaluate(
     out.parent.mkdir(parents=True, exist_ok=True)
     if processes > 1:
         return _evaluate_in_processes(make_agent, method, dynamics, list(task_seeds), n_configs, out, env_config,
-                                      processes)
+                                      processes, make_record)
     index, count = shard
     if count == 1:
         merge_parts(out)  # what an interrupted split evaluation left
@@ -180,6 +221,8 @@ def evaluate(
     todo = [e for e in episodes if e not in done]
     if not todo:
         return target
+    if make_record is not None:
+        check_record(out, method, dynamics, make_record())
     agent = make_agent()
     with _appending(target) as write:
         for seed, config in tqdm(todo, desc=f"eval {method}/{dynamics}" + (f" {index + 1}/{count}" if count > 1 else "")):
@@ -190,7 +233,8 @@ def evaluate(
 
 
 def _evaluate_in_processes(make_agent: Callable[[], Agent], method: str, dynamics: str, task_seeds: list[int],
-                           n_configs: int, out: Path, env_config: EnvConfig, processes: int) -> Path:
+                           n_configs: int, out: Path, env_config: EnvConfig, processes: int,
+                           make_record: Callable[[], dict[str, Any]] | None) -> Path:
     """`evaluate` split over `processes` spawned single-threaded processes, then merged into `out`."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
@@ -201,7 +245,7 @@ def _evaluate_in_processes(make_agent: Callable[[], Agent], method: str, dynamic
     with ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"),
                              initializer=torch.set_num_threads, initargs=(1,)) as pool:
         jobs = [pool.submit(evaluate, make_agent, method, dynamics, task_seeds, n_configs, out, env_config,
-                            shard=(index, processes)) for index in range(processes)]
+                            shard=(index, processes), make_record=make_record) for index in range(processes)]
         for job in jobs:
             job.result()  # a failed process raises its error here
     return merge_parts(out)

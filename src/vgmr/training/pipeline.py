@@ -66,7 +66,7 @@ class Pipeline:
             raise DataError(f"{error}\n(run `vgmr train {name}` first)") from None
         return fingerprint(manifest["params"], manifest["rows"])
 
-    def _model_fingerprint(self, name: str) -> str:
+    def model_fingerprint(self, name: str) -> str:
         done = self.checkpoint(name) / "done.json"
         if not done.exists():
             raise FileNotFoundError(f"{done} is missing: the {name} stage has not finished; run `vgmr train {name}`")
@@ -74,23 +74,23 @@ class Pipeline:
 
     def load_policy(self, name: str) -> VLMPolicy:
         """A trained policy: "pretrain", "posttrain" or "reflectvlm" (its stage must have finished)."""
-        self._model_fingerprint(name)
+        self.model_fingerprint(name)
         return VLMPolicy.from_pretrained(self.checkpoint(name) / "best", config=self.config.vlm)
 
     def load_critic(self) -> Critic:
-        self._model_fingerprint("critic")
+        self.model_fingerprint("critic")
         return Critic.from_pretrained(self.checkpoint("critic") / "best")
 
     def load_trigger(self) -> Trigger:
         """The trained trigger, exiting at this configuration's threshold."""
-        self._model_fingerprint("trigger")
+        self.model_fingerprint("trigger")
         trigger = Trigger.from_pretrained(self.checkpoint("trigger") / "best")
         trigger.config = with_inference_fields(trigger.config, self.config.trigger)
         return trigger
 
     def load_dynamics(self) -> DiffusionDynamics:
         """The trained dynamics, sampling with this configuration's steps, guidance and dtype."""
-        self._model_fingerprint("dynamics")
+        self.model_fingerprint("dynamics")
         return DiffusionDynamics.from_pretrained(self.checkpoint("dynamics") / "best").sample_with(self.config.dynamics)
 
     def run(self, stage: str) -> None:
@@ -157,7 +157,7 @@ class Pipeline:
 
     def _rollouts(self) -> None:
         cfg, data, env = self.config, self.config.data, self.config.env
-        policy_id = self._model_fingerprint("pretrain")
+        policy_id = self.model_fingerprint("pretrain")
         seeds = load_seeds("train")[: data.n_rollout_tasks]
         collect_rollouts(BCAgent(self.load_policy("pretrain")), seeds, data.n_rollout_configs, self.data_dir("rollouts"),
                          p_learner=data.p_learner, horizon=data.horizon, level=env.level, image_size=env.image_size,
@@ -170,7 +170,7 @@ class Pipeline:
         demos, rollouts = self.data_dir("demos"), self.data_dir("rollouts")
         key = fingerprint(name, training_fields(cfg.vlm), asdict(cfg.train_posttrain), cfg.seed, cfg.data.describe_rate,
                           self._data_fingerprint("demos"), self._data_fingerprint("rollouts"),
-                          self._model_fingerprint("pretrain"))
+                          self.model_fingerprint("pretrain"))
         dataset = self._policy_examples([(demos / "demos", "demos"), (rollouts / "propose", "propose"),
                                          (rollouts / reflect_kind, reflect_kind)])
         train_policy(self.load_policy("pretrain"), dataset, cfg.train_posttrain, self.checkpoint(name), key,
@@ -193,12 +193,12 @@ class Pipeline:
     def _trigger(self) -> None:
         cfg = self.config
         key = fingerprint("trigger", training_fields(cfg.trigger), asdict(cfg.train_trigger), cfg.seed,
-                          self._data_fingerprint("rollouts"), self._model_fingerprint("posttrain"))
+                          self._data_fingerprint("rollouts"), self.model_fingerprint("posttrain"))
         out = self.checkpoint("trigger")
         if is_up_to_date(out, key):
             return  # skip loading the policy as well
         data = self.data_dir("trigger")
-        params = {"policy": self._model_fingerprint("posttrain"), "rollouts": self._data_fingerprint("rollouts")}
+        params = {"policy": self.model_fingerprint("posttrain"), "rollouts": self._data_fingerprint("rollouts")}
         components.collect_trigger_data(self.load_policy("posttrain"), self.data_dir("rollouts") / "propose", data,
                                         params, cfg.data.shard_size)
         hidden, labels = components.trigger_tensors(data / "trigger")
