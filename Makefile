@@ -48,6 +48,6 @@ play: $(STAMP)
 clean-venv:
 	rm -rf $(VENV)
 
-# Stages land issue by issue; until the pipeline is complete this says what is missing.
+# Data, training, evaluation and every figure of SCALE, each stage skipped when up to date (resumable).
 reproduce: $(STAMP)
 	$(BIN)/python -m vgmr.reproduce --scale $(SCALE)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-SUITES = ("env", "models", "planner")
+SUITES = ("env", "models", "planner", "training")
 
 
 def main(argv: list[str] | None = None) -> int:
