@@ -304,7 +304,11 @@ PRESETS: dict[str, dict[str, Any]] = {
         "train_dynamics.batch_size": 8, "train_dynamics.max_epochs": 2,
         "planner.horizon": 2, "data.horizon": 2, "planner.num_paths": 2, "planner.mcts_simulations": 4,
     },
-    "default": {},
+    "default": {
+        # Tuned on 100 train tasks (results/default/tuning/): the most successful threshold whose
+        # time per step stays within the paper's 0.6x ReflectVLM's on this CPU (0.5: 0.9x).
+        "trigger.threshold": 0.4,
+    },
     "paper": {
         "env.image_size": 128,
         # The paper's models, loaded from local checkpoint directories (no hub access).
