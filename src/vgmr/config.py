@@ -306,7 +306,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
     "default": {
         # Tuned on 100 train tasks (results/default/tuning/): the most successful threshold whose
-        # time per step stays within the paper's 0.6x ReflectVLM's on this CPU (0.5: 0.9x).
+        # time per step stays within 0.6x ReflectVLM's there, on this CPU (0.5: 0.82x).
         "trigger.threshold": 0.4,
     },
     "paper": {
