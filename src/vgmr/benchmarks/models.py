@@ -15,7 +15,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from vgmr.config import load_config
+from vgmr.config import Config, load_config
 from vgmr.env.actions import COLORS
 from vgmr.models import Context, DiffusionDynamics, VLMPolicy
 
@@ -30,13 +30,20 @@ def median_seconds(work: Callable[[], object], repeats: int) -> float:
     return statistics.median(times)
 
 
+def random_contexts(config: Config, count: int) -> tuple[np.ndarray, list[Context]]:
+    """`count` contexts of random goal and current images at the config's size, and the
+    2 * count images they are made of ((2K, H, W, 3) uint8)."""
+    size = config.env.image_size
+    images = np.random.default_rng(config.seed).integers(0, 256, (2 * count, size, size, 3), dtype=np.uint8)
+    contexts = [Context(images[2 * i], images[2 * i + 1], ["pick up red", "insert red"], list(COLORS[:8]))
+                for i in range(count)]
+    return images, contexts
+
+
 def run(repeats: int = 3, contexts: int = 4) -> list[tuple[str, float, str]]:
     config = load_config("default")
     size = config.env.image_size
-    rng = np.random.default_rng(config.seed)
-    images = rng.integers(0, 256, (2 * contexts, size, size, 3), dtype=np.uint8)  # (2K, H, W, 3)
-    batch = [Context(images[2 * i], images[2 * i + 1], ["pick up red", "insert red"], list(COLORS[:8]))
-             for i in range(contexts)]
+    images, batch = random_contexts(config, contexts)
     policy = VLMPolicy(config.vlm, seed=config.seed)
     width = config.vlm.num_candidates
     one = median_seconds(lambda: policy.propose(batch[:1]), repeats)

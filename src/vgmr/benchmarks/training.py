@@ -9,27 +9,20 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-import statistics
-import time
 
-import numpy as np
 import torch
 
+from vgmr.benchmarks.models import median_seconds, random_contexts
 from vgmr.config import load_config
-from vgmr.env.actions import COLORS
-from vgmr.models import Context, VLMPolicy
+from vgmr.models import VLMPolicy
 
 
 def examples_per_second(threads: int, steps: int = 4) -> float:
     torch.set_num_threads(threads)
     config = load_config("default")
-    size, batch_size = config.env.image_size, config.train_policy.batch_size
-    rng = np.random.default_rng(config.seed)
-    images = rng.integers(0, 256, (2 * batch_size, size, size, 3), dtype=np.uint8)  # (2B, H, W, 3)
-    contexts = [Context(images[2 * i], images[2 * i + 1], ["pick up red", "insert red"], list(COLORS[:8]))
-                for i in range(batch_size)]
+    batch_size = config.train_policy.batch_size
     policy = VLMPolicy(config.vlm, seed=config.seed)
-    batch = policy.build_inputs(contexts, ["pick up blue"] * batch_size)
+    batch = policy.build_inputs(random_contexts(config, batch_size)[1], ["pick up blue"] * batch_size)
     optimizer = torch.optim.AdamW(policy.model.parameters(), lr=config.train_policy.lr)
 
     def step() -> None:
@@ -37,13 +30,7 @@ def examples_per_second(threads: int, steps: int = 4) -> float:
         policy.loss(batch).backward()
         optimizer.step()
 
-    step()  # warm-up
-    times = []
-    for _ in range(steps):
-        start = time.perf_counter()
-        step()
-        times.append(time.perf_counter() - start)
-    return batch_size / statistics.median(times)
+    return batch_size / median_seconds(step, steps)
 
 
 def run() -> list[tuple[str, float, str]]:

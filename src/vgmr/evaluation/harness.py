@@ -105,7 +105,11 @@ def _episode_keys(path: Path) -> set[tuple[str, str, int, int]]:
         missing = set(COLUMNS) - set(reader.fieldnames or ())
         if missing:
             raise ValueError(f"{path}: not an episode file of this harness; missing columns {sorted(missing)}")
-        return {(r["method"], r["dynamics"], int(r["task_seed"]), int(r["config"])) for r in reader}
+        return {_episode_key(row) for row in reader}
+
+
+def _episode_key(row: dict[str, str]) -> tuple[str, str, int, int]:
+    return row["method"], row["dynamics"], int(row["task_seed"]), int(row["config"])
 
 
 def finished_episodes(path: Path, method: str, dynamics: str) -> set[tuple[int, int]]:
@@ -136,9 +140,10 @@ def record_path(out: Path) -> Path:
     return out.with_name(f"{out.stem}.run.json")
 
 
-def check_record(out: Path, method: str, dynamics: str, record: dict[str, Any]) -> None:
-    """Keep `record` for the `method` × `dynamics` episodes of `out`, or stop when they
-    were run with another one (naming the fields that differ)."""
+def check_record(out: Path, method: str, dynamics: str, record: dict[str, Any], has_episodes: bool) -> None:
+    """Keep `record` for the `method` × `dynamics` episodes of `out` (`has_episodes`: it
+    already holds some), or stop when they were run with another one (naming the fields
+    that differ)."""
     path, key = record_path(out), f"{method}/{dynamics}"
     records = json.loads(path.read_text()) if path.exists() else {}
     if key in records:
@@ -147,7 +152,7 @@ def check_record(out: Path, method: str, dynamics: str, record: dict[str, Any]) 
             raise ValueError(f"{out}: its {key} episodes were run with another configuration ({'; '.join(changed)}); "
                              f"move {out} aside or pass another output file")
         return
-    if finished_episodes(out, method, dynamics):
+    if has_episodes:
         raise ValueError(f"{out}: its {key} episodes have no record in {path}, so the configuration they were run "
                          f"with is unknown; move {out} aside or pass another output file")
     write_json_atomic(path, {**records, key: {"record": record, **stamp()}})
@@ -174,7 +179,7 @@ def merge_parts(out: Path) -> Path:
             have = _episode_keys(out)
             with part.open(newline="") as handle, _appending(out) as write:
                 for row in csv.DictReader(handle):
-                    if (row["method"], row["dynamics"], int(row["task_seed"]), int(row["config"])) not in have:
+                    if _episode_key(row) not in have:
                         write(row)
         part.unlink()
     return out
@@ -216,13 +221,14 @@ def evaluate(
     if count == 1:
         merge_parts(out)  # what an interrupted split evaluation left
     target = out if count == 1 else part_path(out, index)
-    done = finished_episodes(out, method, dynamics) | finished_episodes(target, method, dynamics)
+    in_out = finished_episodes(out, method, dynamics)
+    done = in_out if target == out else in_out | finished_episodes(target, method, dynamics)
     episodes = [(s, c) for s in task_seeds for c in range(n_configs)][index::count]
     todo = [e for e in episodes if e not in done]
     if not todo:
         return target
     if make_record is not None:
-        check_record(out, method, dynamics, make_record())
+        check_record(out, method, dynamics, make_record(), has_episodes=bool(in_out))
     agent = make_agent()
     with _appending(target) as write:
         for seed, config in tqdm(todo, desc=f"eval {method}/{dynamics}" + (f" {index + 1}/{count}" if count > 1 else "")):
