@@ -22,14 +22,15 @@ $(STAMP): environment.lock pyproject.toml
 	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
 	touch $@
 
-# The test suite, then every notebook at smoke scale (papermill).
+# The test suite, then `make reproduce` at smoke scale (every notebook through papermill).
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 	$(MAKE) smoke
 
-# Every notebook at smoke: a tiny trained pipeline and tiny evaluations, under results/smoke/.
+# `make reproduce` at smoke: a tiny trained pipeline, then every notebook with tiny evaluations,
+# under results/smoke/ (figures too), so that CI runs the very path `make reproduce` takes.
 smoke: $(STAMP)
-	OMP_NUM_THREADS=1 $(BIN)/python -m vgmr.notebooks --scale smoke
+	OMP_NUM_THREADS=1 $(BIN)/python -m vgmr.reproduce --scale smoke
 
 # Re-plot every figure of SCALE from the episodes already run (evaluates nothing; make reproduce does).
 figures: $(STAMP)

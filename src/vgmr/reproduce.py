@@ -1,19 +1,51 @@
 """`make reproduce`: data -> training -> evaluation -> figures, each stage skipped when up to date.
 
-The training stages run first and print their wall time; then the notebooks run in
-order (the pipeline notebook records every model's validation metrics; each figure
-notebook evaluates its methods, resuming finished episodes, and plots). Executed
-notebooks go to `results/<scale>/notebooks/`, figures to `figures/`.
+The training stages run first; then the notebooks run in order (the pipeline notebook
+records every model's validation metrics; each figure notebook evaluates its methods,
+resuming finished episodes, and plots). Executed notebooks go to
+`results/<scale>/notebooks/`, figures to `figures/`.
+
+Each step's wall time is printed and saved to `results/<scale>/reproduce.json` as soon as
+the step ends, one entry per call: a run that is interrupted and resumed (another session)
+keeps the times of every call, and `total_seconds` adds them up per step.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
+from contextlib import contextmanager
+from pathlib import Path
 
 from vgmr import notebooks
 from vgmr.config import load_config
+from vgmr.provenance import stamp, write_json_atomic
 from vgmr.training.pipeline import STAGES, Pipeline
+
+
+class StepTimes:
+    """The wall time of every step of this call, appended to the record of earlier calls."""
+
+    def __init__(self, path: Path, scale: str):
+        self.path, self.scale = path, scale
+        self.record = json.loads(path.read_text()) if path.exists() else {"calls": []}
+        started = stamp()
+        self.call = {"git_revision": started["git_revision"], "started_at": started["written_at"], "seconds": {}}
+        self.record["calls"].append(self.call)
+
+    @contextmanager
+    def measure(self, step: str):
+        start = time.perf_counter()
+        yield
+        seconds = round(time.perf_counter() - start, 1)
+        print(f"[reproduce {self.scale}] {step}: {seconds:.0f} s", flush=True)
+        self.call["seconds"][step] = seconds
+        totals: dict[str, float] = {}
+        for call in self.record["calls"]:
+            for name, value in call["seconds"].items():
+                totals[name] = round(totals.get(name, 0.0) + value, 1)
+        write_json_atomic(self.path, {**self.record, "total_seconds": totals})
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -22,15 +54,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--results", default="results")
     args = parser.parse_args(argv)
     pipeline = Pipeline(load_config(args.scale), args.results)
+    times = StepTimes(pipeline.root / "reproduce.json", args.scale)
     for stage in STAGES:
-        start = time.perf_counter()
-        pipeline.run(stage)
-        print(f"[reproduce {args.scale}] {stage}: {time.perf_counter() - start:.0f} s", flush=True)
+        with times.measure(stage):
+            pipeline.run(stage)
     pipeline.write_record()
     for name in (notebooks.PIPELINE, *notebooks.FIGURES):
-        start = time.perf_counter()
-        notebooks.run([name], args.scale, args.results)
-        print(f"[reproduce {args.scale}] notebook {name}: {time.perf_counter() - start:.0f} s", flush=True)
+        with times.measure(f"notebook {name}"):
+            notebooks.run([name], args.scale, args.results)
     return 0
 
 
