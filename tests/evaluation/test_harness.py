@@ -116,6 +116,16 @@ def test_a_file_never_mixes_episodes_of_two_configurations(tmp_path):
         run([0, 1, 2], make_record=lambda: threshold)
 
 
+def test_an_agent_that_cannot_be_built_leaves_no_record(tmp_path):
+    def unavailable():
+        raise RuntimeError("no endpoint")
+
+    out = tmp_path / "episodes.csv"
+    with pytest.raises(RuntimeError, match="no endpoint"):
+        evaluate(unavailable, "zero_shot", "none", [0], 1, out, ENV, make_record=lambda: {"config": {}})
+    assert not record_path(out).exists()
+
+
 def test_a_foreign_csv_is_refused(tmp_path):
     out = tmp_path / "other.csv"
     out.write_text("a,b\n1,2\n")

@@ -140,10 +140,11 @@ def record_path(out: Path) -> Path:
     return out.with_name(f"{out.stem}.run.json")
 
 
-def check_record(out: Path, method: str, dynamics: str, record: dict[str, Any], has_episodes: bool) -> None:
-    """Keep `record` for the `method` × `dynamics` episodes of `out` (`has_episodes`: it
-    already holds some), or stop when they were run with another one (naming the fields
-    that differ)."""
+def checked_records(out: Path, method: str, dynamics: str, record: dict[str, Any],
+                    has_episodes: bool) -> dict[str, Any] | None:
+    """`out`'s run records with `record` added for its `method` × `dynamics` episodes
+    (`has_episodes`: it already holds some), or None when they hold it already; stops when
+    those episodes were run with another record (naming the fields that differ)."""
     path, key = record_path(out), f"{method}/{dynamics}"
     records = json.loads(path.read_text()) if path.exists() else {}
     if key in records:
@@ -151,11 +152,11 @@ def check_record(out: Path, method: str, dynamics: str, record: dict[str, Any], 
         if changed:
             raise ValueError(f"{out}: its {key} episodes were run with another configuration ({'; '.join(changed)}); "
                              f"move {out} aside or pass another output file")
-        return
+        return None
     if has_episodes:
         raise ValueError(f"{out}: its {key} episodes have no record in {path}, so the configuration they were run "
                          f"with is unknown; move {out} aside or pass another output file")
-    write_json_atomic(path, {**records, key: {"record": record, **stamp()}})
+    return {**records, key: {"record": record, **stamp()}}
 
 
 def _differences(old: Any, new: Any, prefix: str = "") -> list[str]:
@@ -200,8 +201,8 @@ def evaluate(
     """Run `method` on every (seed, config) not yet in `out`, appending a row per episode.
 
     `make_record()` (what the episodes depend on) is checked against `out`'s before the
-    first episode runs (`check_record`); None checks nothing. It is called, like
-    `make_agent`, only when an episode is left to run.
+    agent is built (`checked_records`) and kept once it is; None checks nothing. It is
+    called, like `make_agent`, only when an episode is left to run.
 
     `shard = (index, count)` with count > 1 keeps every count-th episode not in `out` and
     appends it to `part_path(out, index)`, so that processes of an `accelerate launch`
@@ -227,9 +228,11 @@ def evaluate(
     todo = [e for e in episodes if e not in done]
     if not todo:
         return target
-    if make_record is not None:
-        check_record(out, method, dynamics, make_record(), has_episodes=bool(in_out))
+    records = None if make_record is None else checked_records(out, method, dynamics, make_record(),
+                                                                 has_episodes=bool(in_out))
     agent = make_agent()
+    if records is not None:  # only now, so that an agent that cannot be built (no endpoint) leaves no record
+        write_json_atomic(record_path(out), records)
     with _appending(target) as write:
         for seed, config in tqdm(todo, desc=f"eval {method}/{dynamics}" + (f" {index + 1}/{count}" if count > 1 else "")):
             task = generate_task(seed, level=env_config.level, config=config)
