@@ -1,6 +1,6 @@
 """What the `default` pre-trained policy perceives and gets wrong, per decision kind.
 
-    python results/default/probes/perception_by_kind.py [--policy pretrain]
+    python results/default/probes/perception_by_kind.py [--policy pretrain | --checkpoint DIR]
 
 On the expert states of the held-out tasks (`seeds/heldout.txt`, configuration 0), as
 `vgmr validate` walks them: how often the policy's description names the blocking pieces
@@ -18,7 +18,7 @@ from vgmr.config import load_config
 from vgmr.env import Expert
 from vgmr.evaluation.accuracy import expert_steps
 from vgmr.evaluation.harness import one_step_advantage
-from vgmr.models import Context, describe_scene
+from vgmr.models import Context, VLMPolicy, describe_scene
 from vgmr.models.prompts import scene_fields
 from vgmr.seeds import load_seeds
 from vgmr.training.pipeline import Pipeline
@@ -34,8 +34,10 @@ def ordered_pairs(truth: list[str], said: list[str]) -> tuple[int, int]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--policy", default="pretrain", choices=("pretrain", "posttrain", "reflectvlm"))
+    parser.add_argument("--checkpoint", help="a policy directory (a probe's) instead of a pipeline stage's")
     args = parser.parse_args()
-    policy = Pipeline(load_config("default")).load_policy(args.policy)
+    policy = (VLMPolicy.from_pretrained(args.checkpoint) if args.checkpoint
+              else Pipeline(load_config("default")).load_policy(args.policy))
     total, exact, as_set, mistakes, pairs_right, pairs = Counter(), Counter(), Counter(), Counter(), 0, 0
     steps = expert_steps(load_seeds("seeds/heldout.txt"), 1)
     while batch := list(islice(steps, 16)):
@@ -59,7 +61,7 @@ def main() -> None:
                     verb += " an inserted piece" if action.split()[-1] in state.inserted() else " an off-board piece"
                 mistakes[f"{step.kind}: {verb}"] += 1
     share = lambda counts: {key: round(value / total[key.split(':')[0]], 3) for key, value in sorted(counts.items())}
-    print(json.dumps({"policy": args.policy, "states": dict(total), "describe_exact": share(exact),
+    print(json.dumps({"policy": args.checkpoint or args.policy, "states": dict(total), "describe_exact": share(exact),
                       "describe_as_set": share(as_set), "goal_order_pairs_in_order": round(pairs_right / pairs, 3),
                       "non_optimal_proposals": dict(sorted(mistakes.items()))}, indent=2))
 

@@ -1,0 +1,69 @@
+"""Probe (session 8): does a change to the VLM's configuration let the pre-trained policy see
+which pieces block, and solve more tasks?
+
+Pre-trains the VLM exactly as the pretrain stage does (same data, describe rows, schedule and
+seed) but with the `--set` overrides of `load_config` (for instance `vlm__patch_size=12`: 64
+image tokens per image instead of 36), into a scratch checkpoint directory (the default
+checkpoints are untouched). Then reports proposal accuracy on the held-out expert states (as
+`vgmr validate`) and evaluates both it and the `default` pre-trained policy as `bc` on the
+tuning tasks.
+
+    python results/default/probes/pretrain_variant.py --name patch12 --set vlm__patch_size=12
+"""
+
+import argparse
+import json
+from functools import partial
+from pathlib import Path
+
+from oversample_unblocking import bc_agent
+
+from vgmr.config import load_config
+from vgmr.evaluation.accuracy import proposal_accuracy
+from vgmr.evaluation.harness import evaluate
+from vgmr.models import VLMPolicy
+from vgmr.provenance import run_info, write_json_atomic
+from vgmr.seeds import load_seeds
+from vgmr.training.pipeline import Pipeline, fingerprint
+from vgmr.training.policy import train_policy
+
+
+def override(text: str) -> tuple[str, object]:
+    """`section__field=value` with the value read as JSON when it parses (numbers), else text."""
+    key, sep, value = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"--set {text!r}: expected section__field=value")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--name", required=True, help="names the checkpoint and the output folder")
+    parser.add_argument("--set", type=override, action="append", default=[], dest="overrides")
+    args = parser.parse_args()
+    overrides = dict(args.overrides)
+    default, cfg = load_config("default"), load_config("default", **overrides)
+    pipeline = Pipeline(default)
+    out = Path(f"results/default/probes/{args.name}")
+    checkpoint = Path(f"results/default/checkpoints/probe_{args.name}")
+    key = fingerprint("probe_pretrain_variant", overrides, pipeline.model_fingerprint("pretrain"))
+    dataset = pipeline._policy_examples([(pipeline.data_dir("demos") / "demos", "demos")])
+    result = train_policy(VLMPolicy(cfg.vlm, seed=cfg.seed), dataset, cfg.train_policy, checkpoint, key,
+                          seed=cfg.seed, run_config=cfg)
+    heldout, metrics = load_seeds("heldout"), {}
+    for name, path, vlm in (("pretrain", pipeline.checkpoint("pretrain") / "best", default.vlm),
+                            (args.name, checkpoint / "best", cfg.vlm)):
+        metrics[name] = proposal_accuracy(VLMPolicy.from_pretrained(path, config=vlm), heldout, 1,
+                                          cfg.env.level, cfg.env.image_size)
+        evaluate(partial(bc_agent, path, vlm), "bc", "none", load_seeds("seeds/tuning.txt"), 1,
+                 out / f"bc_{name}.csv", cfg.env, processes=2)
+    write_json_atomic(out / "metrics.json", run_info(cfg, overrides=overrides, rows=len(dataset), fit=str(result),
+                                                     accuracy=metrics))
+    print(json.dumps(metrics, indent=1))
+
+
+if __name__ == "__main__":
+    main()
