@@ -1,6 +1,6 @@
 import pytest
 
-from vgmr.config import PRESETS, config_from_dict, load_config
+from vgmr.config import PRESETS, config_from_dict, load_config, parse_override
 
 
 @pytest.mark.parametrize("scale", list(PRESETS))
@@ -13,6 +13,13 @@ def test_every_preset_resolves_and_round_trips(scale):
 def test_overrides_by_keyword_and_by_dotted_key():
     assert load_config("smoke", env__failure_rate=0.25).env.failure_rate == 0.25
     assert load_config("smoke", **{"env.max_steps": 7}).env.max_steps == 7
+
+
+def test_command_line_overrides_read_json_values_and_name_a_malformed_one():
+    assert parse_override("vlm__patch_size=12") == ("vlm__patch_size", 12)
+    assert parse_override("zero_shot__model=gpt") == ("zero_shot__model", "gpt")
+    with pytest.raises(ValueError, match="--set 'vlm__patch_size'; allowed: section__field=value"):
+        parse_override("vlm__patch_size")
 
 
 def test_unknown_scale_section_or_field_lists_the_allowed_ones():

@@ -89,10 +89,10 @@ def collect(args: argparse.Namespace) -> int:
 
 
 def _load_config(args: argparse.Namespace):
-    from vgmr.config import load_config
+    from vgmr.config import load_config, parse_override
 
     try:
-        return load_config(args.scale, **dict(_override(item) for item in args.set))
+        return load_config(args.scale, **dict(parse_override(item) for item in args.set))
     except ValueError as error:
         raise SystemExit(f"vgmr {args.command}: {error}") from None
 
@@ -175,19 +175,6 @@ def validate(args: argparse.Namespace) -> int:
     print(json.dumps(metrics, indent=2))
     print(f"written to {out}")
     return 0
-
-
-def _override(item: str) -> tuple[str, object]:
-    """`section__field=value` (or section.field=value); the value as JSON when it parses, else text."""
-    import json
-
-    key, sep, value = item.partition("=")
-    if not sep:
-        raise SystemExit(f"--set {item!r}; allowed: section__field=value, e.g. data__n_train_tasks=20")
-    try:
-        return key, json.loads(value)
-    except json.JSONDecodeError:
-        return key, value
 
 
 def summary(args: argparse.Namespace) -> int:

@@ -342,6 +342,22 @@ def load_config(scale: str = "default", **overrides: Any) -> Config:
     return config
 
 
+def parse_override(item: str) -> tuple[str, Any]:
+    """`section__field=value` (or section.field=value), as `load_config` takes it; the value
+    as JSON when it parses (numbers, booleans, lists), else text.
+
+    >>> parse_override("vlm__patch_size=12")
+    ('vlm__patch_size', 12)
+    """
+    key, sep, value = item.partition("=")
+    if not sep:
+        raise ValueError(f"--set {item!r}; allowed: section__field=value, e.g. data__n_train_tasks=20")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
+
+
 def config_from_dict(data: dict[str, Any]) -> Config:
     """Rebuild a `Config` saved with `Config.to_dict` (checks every key)."""
     config = Config(scale=data.get("scale", "default"))

@@ -47,7 +47,8 @@ def main() -> None:
                                    for s in batch], width=1)
         for step, answer, proposal in zip(batch, described, proposed):
             task, state = step.obs["task"], step.obs["state"]
-            truth, said = scene_fields(describe_scene(Expert(task), state)), scene_fields(answer)
+            expert = Expert(task)
+            truth, said = scene_fields(describe_scene(expert, state)), scene_fields(answer)
             total[step.kind] += 1
             for name in ("blocking", "off board"):
                 exact[f"{step.kind}: {name}"] += said.get(name) == truth[name]
@@ -55,7 +56,7 @@ def main() -> None:
             right, n = ordered_pairs(truth["bottom to top"].split(" , "), said.get("bottom to top", "").split(" , "))
             pairs_right, pairs = pairs_right + right, pairs + n
             action = proposal.actions[0]
-            if one_step_advantage(task, Expert(task), state, action) != 1:
+            if one_step_advantage(task, expert, state, action) != 1:
                 verb = " ".join(action.split()[:-1]) or action
                 if verb == "pick up":
                     verb += " an inserted piece" if action.split()[-1] in state.inserted() else " an off-board piece"

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from oversample_unblocking import bc_agent
 
-from vgmr.config import load_config
+from vgmr.config import load_config, parse_override
 from vgmr.evaluation.accuracy import proposal_accuracy
 from vgmr.evaluation.harness import evaluate
 from vgmr.models import VLMPolicy
@@ -28,23 +28,12 @@ from vgmr.training.pipeline import Pipeline, fingerprint
 from vgmr.training.policy import train_policy
 
 
-def override(text: str) -> tuple[str, object]:
-    """`section__field=value` with the value read as JSON when it parses (numbers), else text."""
-    key, sep, value = text.partition("=")
-    if not sep:
-        raise argparse.ArgumentTypeError(f"--set {text!r}: expected section__field=value")
-    try:
-        return key, json.loads(value)
-    except json.JSONDecodeError:
-        return key, value
-
-
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--name", required=True, help="names the checkpoint and the output folder")
-    parser.add_argument("--set", type=override, action="append", default=[], dest="overrides")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION__FIELD=VALUE")
     args = parser.parse_args()
-    overrides = dict(args.overrides)
+    overrides = dict(parse_override(item) for item in args.set)
     default, cfg = load_config("default"), load_config("default", **overrides)
     pipeline = Pipeline(default)
     out = Path(f"results/default/probes/{args.name}")
