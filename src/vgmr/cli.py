@@ -216,7 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-shards", type=int, default=None, help="stop after this many new shards (resume later)")
     p.set_defaults(run=collect)
     p = commands.add_parser("train", help="make training stages up to date under results/<scale>/ (resumes)")
-    p.add_argument("stage", help="demos, pretrain, rollouts, posttrain, reflectvlm, critic, trigger, dynamics or all")
+    p.add_argument("stage", help="demos, vision, pretrain, rollouts, posttrain, reflectvlm, critic, trigger, dynamics or all")
     _common(p)
     p.set_defaults(run=train)
     p = commands.add_parser("eval", help="evaluate a method on task seeds; one CSV row per episode (resumes)")

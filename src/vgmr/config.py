@@ -138,6 +138,10 @@ class DataConfig:
     """tasks with expert demonstrations: the first ones of seeds/train.txt (paper: 1,000)"""
     n_configs: int = 5
     """initial configurations per demonstration task, 0 .. n_configs-1 (paper: 5)"""
+    n_perception_tasks: int = 1800
+    """boards (configuration 0 each) whose expert episodes train the vision tower: the first train seeds
+    outside the tuning and held-out ones; more boards than the demos, so that reading the stacking
+    order generalises to boards never seen (unused when a pre-trained LLaVA is loaded)"""
     demo_failure_rate: float = 0.0
     """epsilon while the expert demonstrates; 0 keeps the demonstrations clean"""
     demo_noise_rate: float = 0.25
@@ -258,6 +262,10 @@ class Config:
     zero_shot: ZeroShotConfig = field(default_factory=ZeroShotConfig)
     # The VLM: a cosine schedule over a fixed number of epochs, which the CPU budget sets
     # (early stopping never triggers within it).
+    # The vision tower: off at default until it lifts closed-loop success (README, probes: it
+    # lifts per-step accuracy); train_vision__max_epochs=100 turns it on, for 6 minutes.
+    train_vision: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3, max_epochs=0, max_minutes=6))
+    """pre-training of the VLM's vision tower on per-piece labels (`vgmr.training.vision`); max_epochs=0 skips it"""
     train_policy: TrainConfig = field(default_factory=lambda: TrainConfig(
         batch_size=32, lr=3e-4, schedule="cosine", warmup_steps=200, max_epochs=2, patience=2))
     """pre-training of the VLM on the demonstrations (BC)"""
@@ -294,8 +302,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         "dynamics.image_size": 64, "dynamics.block_out_channels": [8, 16, 16], "dynamics.num_inference_steps": 4,
         "dynamics.guidance_scale": 1.5,
         # Data: a few tasks, seconds to collect; two shards each, so resuming is exercised.
-        "data.n_train_tasks": 4, "data.n_configs": 2, "data.n_rollout_tasks": 4, "data.shard_size": 2,
+        "data.n_train_tasks": 4, "data.n_configs": 2, "data.n_perception_tasks": 4, "data.n_rollout_tasks": 4,
+        "data.shard_size": 2,
         # Training: two short epochs per stage, enough to exercise resuming and early stopping.
+        "train_vision.batch_size": 8, "train_vision.max_epochs": 2,
         "train_policy.batch_size": 8, "train_policy.max_epochs": 2,
         "train_posttrain.batch_size": 8, "train_posttrain.max_epochs": 2,
         "train_policy.warmup_steps": 0, "train_posttrain.warmup_steps": 0,
@@ -504,7 +514,7 @@ def with_inference_fields(stored: Any, run: Any) -> Any:
 def _validate_data(config: Config) -> None:
     """The data section: counts, probabilities, and a history long enough for the prompts."""
     data = config.data
-    for name in ("n_train_tasks", "n_configs", "n_rollout_tasks", "n_rollout_configs", "horizon", "shard_size"):
+    for name in ("n_train_tasks", "n_configs", "n_perception_tasks", "n_rollout_tasks", "n_rollout_configs", "horizon", "shard_size"):
         if getattr(data, name) < 1:
             raise ValueError(f"data.{name}={getattr(data, name)}; allowed: >= 1")
     for name in ("branch_rate", "p_learner", "describe_rate"):

@@ -20,11 +20,11 @@ def trained(tmp_path_factory):
 
 
 def test_every_stage_leaves_its_output_with_config_and_revision(trained):
-    for name in ("pretrain", "posttrain", "reflectvlm", "critic", "trigger", "dynamics"):
+    for name in ("vision", "pretrain", "posttrain", "reflectvlm", "critic", "trigger", "dynamics"):
         done = json.loads((trained.checkpoint(name) / "done.json").read_text())
         assert done["config"]["scale"] == "smoke" and done["git_revision"]
         assert (trained.checkpoint(name) / "best").is_dir() and (trained.checkpoint(name) / "metrics.csv").exists()
-    for name in ("demos", "rollouts"):
+    for name in ("demos", "perception", "rollouts"):
         assert (trained.data_dir(name) / "manifest.json").exists()
 
 
@@ -119,8 +119,9 @@ def test_the_validate_command_writes_every_model_s_metrics(trained, tmp_path):
     report = json.loads((trained.root / "validation.json").read_text())
     metrics = report["metrics"]
     assert report["git_revision"] and set(metrics) == {"pretrain", "posttrain", "reflectvlm", "reflection_oracle",
-                                                      "describe_pretrain", "describe_posttrain",
+                                                      "describe_pretrain", "describe_posttrain", "vision",
                                                       "critic", "trigger", "dynamics"}
+    assert all(0 <= value <= 1 for value in metrics["vision"].values() if value == value)  # nan: no blockers
     assert metrics["describe_pretrain"]["n"] == metrics["pretrain"]["n_held"] + metrics["pretrain"]["n_pick"] + \
         metrics["pretrain"]["n_unblock"]
     assert 0 <= metrics["pretrain"]["all"] <= 1 and metrics["critic"]["mae"] >= 0
@@ -134,8 +135,16 @@ def test_the_validate_command_writes_every_model_s_metrics(trained, tmp_path):
 
 def test_the_training_record_lists_every_stage_with_its_time(trained):
     record = json.loads(trained.write_record().read_text())
-    assert set(record["stages"]) == {"data/demos", "data/rollouts", "data/trigger", "pretrain", "posttrain",
-                                     "reflectvlm", "critic", "trigger", "dynamics"}
+    assert set(record["stages"]) == {"data/demos", "data/perception", "data/rollouts", "data/trigger", "vision",
+                                     "pretrain", "posttrain", "reflectvlm", "critic", "trigger", "dynamics"}
     pretrain = record["stages"]["pretrain"]
     assert pretrain["seconds"] > 0 and len(pretrain["epochs"]) == pretrain["result"]["epochs"] == 2
     assert record["stages"]["data/demos"]["rows"]["demos"] > 0 and record["git_revision"]
+
+
+def test_the_vision_stage_is_skipped_when_asked_or_when_a_llava_is_loaded(tmp_path):
+    for overrides in ({"train_vision__max_epochs": 0}, {"vlm__pretrained_dir": str(tmp_path / "llava")}):
+        pipeline = Pipeline(load_config("smoke", **overrides), results=tmp_path)
+        pipeline.run("vision")  # needs no data: it has nothing to do
+        assert not pipeline.uses_vision_stage()
+        assert not pipeline.checkpoint("vision").exists() and not pipeline.data_dir("perception").exists()

@@ -6,7 +6,8 @@ seed) but with the `--set` overrides of `load_config` (for instance `vlm__patch_
 image tokens per image instead of 36), into a scratch checkpoint directory (the default
 checkpoints are untouched). Then reports proposal accuracy on the held-out expert states (as
 `vgmr validate`) and evaluates both it and the `default` pre-trained policy as `bc` on the
-tuning tasks.
+tuning tasks. `--tower DIR` starts the pre-training from a vision tower saved there
+(a `CLIPVisionModel` directory, as the vision stage writes one).
 
     python results/default/probes/pretrain_variant.py --name patch12 --set vlm__patch_size=12
 """
@@ -32,15 +33,19 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--name", required=True, help="names the checkpoint and the output folder")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION__FIELD=VALUE")
+    parser.add_argument("--tower", default="", help="a vision tower to start from (CLIPVisionModel directory)")
     args = parser.parse_args()
     overrides = dict(parse_override(item) for item in args.set)
     default, cfg = load_config("default"), load_config("default", **overrides)
     pipeline = Pipeline(default)
     out = Path(f"results/default/probes/{args.name}")
     checkpoint = Path(f"results/default/checkpoints/probe_{args.name}")
-    key = fingerprint("probe_pretrain_variant", overrides, pipeline.model_fingerprint("pretrain"))
+    key = fingerprint("probe_pretrain_variant", overrides, args.tower, pipeline.model_fingerprint("pretrain"))
     dataset = pipeline._policy_examples([(pipeline.data_dir("demos") / "demos", "demos")])
-    result = train_policy(VLMPolicy(cfg.vlm, seed=cfg.seed), dataset, cfg.train_policy, checkpoint, key,
+    policy = VLMPolicy(cfg.vlm, seed=cfg.seed)
+    if args.tower:
+        policy.load_vision_tower(args.tower)
+    result = train_policy(policy, dataset, cfg.train_policy, checkpoint, key,
                           seed=cfg.seed, run_config=cfg)
     heldout, metrics = load_seeds("heldout"), {}
     for name, path, vlm in (("pretrain", pipeline.checkpoint("pretrain") / "best", default.vlm),
@@ -49,7 +54,7 @@ def main() -> None:
                                           cfg.env.level, cfg.env.image_size)
         evaluate(partial(bc_agent, path, vlm), "bc", "none", load_seeds("seeds/tuning.txt"), 1,
                  out / f"bc_{name}.csv", cfg.env, processes=2)
-    write_json_atomic(out / "metrics.json", run_info(cfg, overrides=overrides, rows=len(dataset), fit=str(result),
+    write_json_atomic(out / "metrics.json", run_info(cfg, overrides=overrides, tower=args.tower, rows=len(dataset), fit=str(result),
                                                      accuracy=metrics))
     print(json.dumps(metrics, indent=1))
 

@@ -13,6 +13,7 @@ from collections import Counter
 from collections.abc import Iterable, Iterator
 from itertools import islice
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -128,3 +129,15 @@ def describe_accuracy(policy: VLMPolicy, seeds: Iterable[int], n_configs: int, l
             right.update(name for name, value in truth.items() if said.get(name) == value)
             n += 1
     return {**{name: right[name] / max(n, 1) for name in SCENE_FIELDS}, "n": n}
+
+
+def vision_accuracy(objective: Any, seeds: Iterable[int], n_configs: int, level: str = "hard",
+                    image_size: int = 96) -> dict[str, float]:
+    """The vision stage's tower and head (`PerceptionObjective`) on the expert's states:
+    `perception_accuracy` of dependency pairs, placements and blocking pieces."""
+    from vgmr.training.vision import perception_accuracy, perception_labels
+
+    rows = [{"goal_image": step.obs["goal_image"], "image": step.obs["image"],
+             **perception_labels(Expert(step.obs["task"]), step.obs["state"])}
+            for step in expert_steps(seeds, n_configs, level, image_size)]
+    return perception_accuracy(objective, rows)

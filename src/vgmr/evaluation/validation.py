@@ -120,10 +120,11 @@ def _pearson(x: np.ndarray, y: np.ndarray) -> float:
 def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 256) -> dict[str, dict[str, float]]:
     """Every model of a trained pipeline on its held-out data: proposal accuracy of the three
     policies on `heldout_seeds` (configuration 0), how well the pre- and post-trained ones
-    describe those states ("describe_<policy>", when trained to), and the post-trained
+    describe those states ("describe_<policy>", when trained to), what the pre-trained vision
+    tower's head reads there ("vision", when the vision stage ran), and the post-trained
     policy's reflection there with the oracle value ("reflection_oracle"); the critic, the trigger and the
     dynamics on their validation splits (at most `limit` rows each)."""
-    from vgmr.evaluation.accuracy import describe_accuracy, proposal_accuracy, reflection_accuracy
+    from vgmr.evaluation.accuracy import describe_accuracy, proposal_accuracy, reflection_accuracy, vision_accuracy
     from vgmr.models.dynamics import SimDynamics
     from vgmr.planner.agent import ValueGuidedAgent
     from vgmr.training import components
@@ -136,6 +137,8 @@ def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 
         for name in ("pretrain", "posttrain"):
             metrics[f"describe_{name}"] = describe_accuracy(policies[name], heldout_seeds, 1, cfg.env.level,
                                                             cfg.env.image_size)
+    if pipeline.uses_vision_stage():
+        metrics["vision"] = vision_accuracy(pipeline.load_vision(), heldout_seeds, 1, cfg.env.level, cfg.env.image_size)
     reflecting = ValueGuidedAgent(policies["posttrain"], SimDynamics(image_size=cfg.env.image_size),
                                   dataclasses.replace(cfg.planner, value="oracle", use_trigger=False))
     metrics["reflection_oracle"] = reflection_accuracy(reflecting, heldout_seeds, 1, cfg.env.level, cfg.env.image_size)

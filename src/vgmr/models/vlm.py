@@ -18,10 +18,11 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from transformers import (
-    AutoImageProcessor, AutoTokenizer, CLIPImageProcessorPil, CLIPVisionConfig, LlamaConfig, LlavaConfig,
-    LlavaForConditionalGeneration,
+    AutoImageProcessor, AutoTokenizer, CLIPImageProcessorPil, CLIPVisionConfig, CLIPVisionModel, LlamaConfig,
+    LlavaConfig, LlavaForConditionalGeneration,
 )
 
 from vgmr.config import VLMConfig
@@ -128,6 +129,16 @@ class VLMPolicy:
             config = load_config_section(VLMConfig, path) if (path / CONFIG_FILE).exists() else VLMConfig()
         return cls(dataclasses.replace(config, pretrained_dir=str(path)), device=device)
 
+    @property
+    def vision_tower(self) -> torch.nn.Module:
+        """The LLaVA's vision tower (a `CLIPVisionModel` for the models this project builds)."""
+        return self.model.model.vision_tower
+
+    def load_vision_tower(self, path: str | Path) -> None:
+        """Start from a pre-trained vision tower (`vgmr.training.vision` writes one to `path`)."""
+        tower = CLIPVisionModel.from_pretrained(require_dir(path, "config.json"))
+        self.vision_tower.load_state_dict(tower.state_dict())
+
     # ----------------------------------------------------------------- batching
     @property
     def num_image_tokens(self) -> int:
@@ -161,15 +172,18 @@ class VLMPolicy:
                 labels[i, width - len(answer):] = torch.tensor(answer)
         attention_mask = (torch.arange(width) >= (width - torch.tensor([len(r) for r in rows]))[:, None]).long()
         position_ids = (attention_mask.cumsum(-1) - 1).clamp(min=0)  # (B, T), as generate computes them
-        images = [image for context in contexts for image in context.images()]
-        pixel_values = self.image_processor(images=images, return_tensors="pt").pixel_values  # (N_img, 3, S, S)
+        pixel_values = self.pixel_values([image for context in contexts for image in context.images()])
+        batch = dict(input_ids=input_ids, attention_mask=attention_mask, position_ids=position_ids, labels=labels)
+        return {key: value.to(self.device) for key, value in batch.items()} | {"pixel_values": pixel_values}
+
+    def pixel_values(self, images: list[np.ndarray]) -> torch.Tensor:
+        """The vision tower's input for uint8 (H, W, 3) images: (N, 3, S, S) on the policy's device."""
+        pixel_values = self.image_processor(images=images, return_tensors="pt").pixel_values  # (N, 3, S, S)
         tower = self.model.config.vision_config.image_size
         if pixel_values.shape[-2:] != (tower, tower):
             raise ValueError(f"images of {tuple(pixel_values.shape[-2:])} px reach a vision tower of {tower} px: "
                              "set vlm.image_size to env.image_size")
-        batch = dict(input_ids=input_ids, attention_mask=attention_mask, position_ids=position_ids,
-                     pixel_values=pixel_values, labels=labels)
-        return {key: value.to(self.device) for key, value in batch.items()}
+        return pixel_values.to(self.device)
 
     def build_inputs(self, contexts: list[Context], answers: list[str] | None = None) -> dict[str, torch.Tensor]:
         """Tensors for `contexts` (and answers to train on): input_ids, attention_mask,

@@ -1,7 +1,9 @@
 """The training pipeline of a scale, stage by stage, under `results/<scale>/`.
 
     demos      expert demonstrations (+ critic and dynamics rows)      data/demos
-    pretrain   VLM on the demos (BC)                                   checkpoints/pretrain
+    vision     expert episodes on more boards, and the VLM's vision    data/perception,
+               tower on their per-piece labels                         checkpoints/vision
+    pretrain   VLM on the demos (BC), from that tower                  checkpoints/pretrain
     rollouts   Algorithm 1 with the pre-trained policy                 data/rollouts
     posttrain  ours: D ∪ D_1 with propose + reflect (Δd) examples      checkpoints/posttrain
     reflectvlm ReflectVLM: D ∪ D_1 with propose + future-image examples checkpoints/reflectvlm
@@ -33,8 +35,9 @@ from vgmr.seeds import load_seeds
 from vgmr.training import components
 from vgmr.training.loop import is_up_to_date
 from vgmr.training.policy import SceneExamples, examples, train_policy
+from vgmr.training.vision import PerceptionObjective, train_vision
 
-STAGES = ("demos", "pretrain", "rollouts", "posttrain", "reflectvlm", "critic", "trigger", "dynamics")
+STAGES = ("demos", "vision", "pretrain", "rollouts", "posttrain", "reflectvlm", "critic", "trigger", "dynamics")
 
 
 def fingerprint(*parts) -> str:
@@ -77,6 +80,13 @@ class Pipeline:
         self.model_fingerprint(name)
         return VLMPolicy.from_pretrained(self.checkpoint(name) / "best", config=self.config.vlm)
 
+    def load_vision(self) -> PerceptionObjective:
+        """The pre-trained vision tower with its perception head (the vision stage must have finished)."""
+        self.model_fingerprint("vision")
+        objective = PerceptionObjective(VLMPolicy(self.config.vlm, seed=self.config.seed))
+        objective.load_pretrained(self.checkpoint("vision") / "best")
+        return objective
+
     def load_critic(self) -> Critic:
         self.model_fingerprint("critic")
         return Critic.from_pretrained(self.checkpoint("critic") / "best")
@@ -103,12 +113,12 @@ class Pipeline:
         it took (data: rows and seconds; training: result, per-epoch metrics, seconds), each with
         the git revision that made it. A small file to commit beside the results."""
         record = {}
-        for name in ("demos", "rollouts", "trigger"):
+        for name in ("demos", "perception", "rollouts", "trigger"):
             manifest = self.data_dir(name) / "manifest.json"
             if manifest.exists():
                 data = json.loads(manifest.read_text())
                 record[f"data/{name}"] = {k: data.get(k) for k in ("rows", "seconds_this_call", "git_revision")}
-        for name in ("pretrain", "posttrain", "reflectvlm", "critic", "trigger", "dynamics"):
+        for name in ("vision", "pretrain", "posttrain", "reflectvlm", "critic", "trigger", "dynamics"):
             done = self.checkpoint(name) / "done.json"
             if done.exists():
                 info = json.loads(done.read_text())
@@ -139,12 +149,46 @@ class Pipeline:
                              noise_rate=data.demo_noise_rate, max_steps=env.max_steps, seed=cfg.seed,
                              max_shards=max_shards)
 
+    def uses_vision_stage(self) -> bool:
+        """A loaded LLaVA brings its pre-trained CLIP tower; `train_vision.max_epochs=0` opts out."""
+        return not self.config.vlm.pretrained_dir and self.config.train_vision.max_epochs > 0
+
+    def _vision(self) -> None:
+        cfg = self.config
+        if not self.uses_vision_stage():
+            return
+        self.collect_perception()
+        key = fingerprint("vision", training_fields(cfg.vlm), asdict(cfg.train_vision), cfg.seed,
+                          self._data_fingerprint("perception"))
+        train_vision(VLMPolicy(cfg.vlm, seed=cfg.seed), self.data_dir("perception") / "demos", cfg.train_vision,
+                     self.checkpoint("vision"), key, seed=cfg.seed, run_config=cfg)
+
+    def collect_perception(self) -> dict:
+        """Expert episodes (configuration 0) of the first `data.n_perception_tasks` train seeds
+        that are neither tuning nor held-out ones: the vision tower's images and labels."""
+        data, env = self.config.data, self.config.env
+        reserved = set(load_seeds("tuning")) | set(load_seeds("heldout"))
+        seeds = [seed for seed in load_seeds("train") if seed not in reserved]
+        if data.n_perception_tasks > len(seeds):
+            raise ValueError(f"data.n_perception_tasks={data.n_perception_tasks}; allowed: at most {len(seeds)}, "
+                             "the train seeds that are not tuning or held-out ones")
+        # No branches: the vision tower needs the executed states only, not extra transitions.
+        return collect_demos(seeds[: data.n_perception_tasks], 1, self.data_dir("perception"), level=env.level,
+                             image_size=env.image_size, history_len=data.history_len, horizon=data.horizon,
+                             shard_size=data.shard_size, branch_rate=0.0, noise_rate=data.demo_noise_rate,
+                             max_steps=env.max_steps, seed=self.config.seed)
+
     def _pretrain(self) -> None:
         cfg = self.config
-        demos = self.data_dir("demos")
+        inputs = [self._data_fingerprint("demos")]
+        if self.uses_vision_stage():  # only then: checkpoints pre-trained without one stay up to date
+            inputs.append(self.model_fingerprint("vision"))
         key = fingerprint("pretrain", training_fields(cfg.vlm), asdict(cfg.train_policy), cfg.seed, cfg.data.describe_rate,
-                          self._data_fingerprint("demos"))
-        train_policy(VLMPolicy(cfg.vlm, seed=cfg.seed), self._policy_examples([(demos / "demos", "demos")]),
+                          *inputs)
+        policy = VLMPolicy(cfg.vlm, seed=cfg.seed)
+        if self.uses_vision_stage():
+            policy.load_vision_tower(self.checkpoint("vision") / "best")
+        train_policy(policy, self._policy_examples([(self.data_dir("demos") / "demos", "demos")]),
                      cfg.train_policy, self.checkpoint("pretrain"), key, seed=cfg.seed, run_config=cfg)
 
     def _policy_examples(self, sources: list[tuple[Path, str]]) -> Dataset:
