@@ -3,7 +3,7 @@
     demos      expert demonstrations (+ critic and dynamics rows)      data/demos
     vision     expert episodes on more boards, and the VLM's vision    data/perception,
                tower on their per-piece labels                         checkpoints/vision
-    pretrain   VLM on the demos (BC), from that tower                  checkpoints/pretrain
+    pretrain   VLM on the demos (BC), from that tower if it ran        checkpoints/pretrain
     rollouts   Algorithm 1 with the pre-trained policy                 data/rollouts
     posttrain  ours: D ∪ D_1 with propose + reflect (Δd) examples      checkpoints/posttrain
     reflectvlm ReflectVLM: D ∪ D_1 with propose + future-image examples checkpoints/reflectvlm
