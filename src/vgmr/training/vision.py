@@ -29,7 +29,6 @@ import torch
 import torch.nn.functional as F
 from safetensors.torch import load_file, save_file
 from torch.utils.data import Dataset
-from transformers import CLIPVisionModel
 
 from vgmr.config import TrainConfig
 from vgmr.data import ImageDataset
@@ -44,6 +43,7 @@ decides between reorient and insert, so it is a class of its own)"""
 MASKED = -1
 """label of an ordered pair that is not two pieces of the task (no loss, not scored)"""
 HEAD_FILE = "perception_head.safetensors"
+_COLOR_INDEX = {color: i for i, color in enumerate(COLORS)}
 
 
 def perception_labels(expert: Expert, state: State) -> dict[str, np.ndarray]:
@@ -54,7 +54,7 @@ def perception_labels(expert: Expert, state: State) -> dict[str, np.ndarray]:
     must come out (`Expert.blockers`). Entries of colours the task lacks (and the diagonal of
     `before`) are MASKED.
     """
-    task, index = expert.task, {color: i for i, color in enumerate(COLORS)}
+    task, index = expert.task, _COLOR_INDEX
     before = np.full((len(COLORS), len(COLORS)), MASKED, np.float32)
     placement = np.zeros(len(COLORS), np.int64)
     blocking = np.full(len(COLORS), MASKED, np.float32)
@@ -155,7 +155,7 @@ class PerceptionObjective(torch.nn.Module):
         save_file({k: v.contiguous() for k, v in self.head.state_dict().items()}, str(Path(path) / HEAD_FILE))
 
     def load_pretrained(self, path: Path) -> None:
-        self.tower.load_state_dict(CLIPVisionModel.from_pretrained(path).state_dict())
+        self._policy.load_vision_tower(path)  # the tower is the policy's own
         self.head.load_state_dict(load_file(str(Path(path) / HEAD_FILE)))
 
 
