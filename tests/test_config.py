@@ -45,3 +45,9 @@ def test_invalid_values_name_the_value_and_the_range():
     assert load_config("default", planner__horizon=5, data__horizon=5).planner.horizon == 5
     with pytest.raises(ValueError, match="data.demo_noise_rate=1.0; allowed"):
         load_config("default", data__demo_noise_rate=1.0)
+    with pytest.raises(ValueError, match="data.demo_retry_rate=1.0; allowed"):
+        load_config("default", data__demo_retry_rate=1.0)
+    with pytest.raises(ValueError, match="data.describe_source='goal'; allowed: 'demos' or 'perception'"):
+        load_config("default", data__describe_source="goal")
+    with pytest.raises(ValueError, match="describe_source='perception' needs the vision stage"):
+        load_config("default", data__describe_source="perception", train_vision__max_epochs=0)

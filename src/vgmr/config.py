@@ -146,6 +146,9 @@ class DataConfig:
     """epsilon while the expert demonstrates; 0 keeps the demonstrations clean"""
     demo_noise_rate: float = 0.25
     """per demo step, probability of executing a non-expert action instead (DART); every row keeps the expert's label (paper: 0)"""
+    demo_retry_rate: float = 0.25
+    """per demo step, probability that the demonstrator, holding a piece the expert would not insert now, tries to
+    insert it (the cloned policy's commonest closed-loop mistake); rows keep the expert's label (paper: 0)"""
     branch_rate: float = 0.25
     """per demo step, probability of one extra non-executed transition (a non-expert or invalid action) for the dynamics data"""
     branch_failure_rate: float = 0.1
@@ -158,6 +161,9 @@ class DataConfig:
     """p of Algorithm 1: probability of executing the learner's action rather than the expert's (not given in the paper)"""
     describe_rate: float = 0.5
     """share of demonstration rows that also train the VLM to describe its images (off-board pieces, piece in hand, goal order); 0: none"""
+    describe_source: str = "perception"
+    """whose rows the describe examples are made from: "demos", or "perception" (the vision stage's boards: more
+    goal images than the demos' n_train_tasks, so that reading the goal's order is learnt from more boards)"""
     n_rollout_tasks: int = 400
     """post-training tasks (the first train seeds) the policy is rolled out on (paper: 1,000)"""
     n_rollout_configs: int = 1
@@ -262,9 +268,8 @@ class Config:
     zero_shot: ZeroShotConfig = field(default_factory=ZeroShotConfig)
     # The VLM: a cosine schedule over a fixed number of epochs, which the CPU budget sets
     # (early stopping never triggers within it).
-    # The vision tower: off at default until it lifts closed-loop success (README, probes: it
-    # lifts per-step accuracy); train_vision__max_epochs=100 turns it on, for 6 minutes.
-    train_vision: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3, max_epochs=0, max_minutes=6))
+    # The vision tower within 6 minutes: 15 read the held-out boards no better (README, probes).
+    train_vision: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3, max_minutes=6))
     """pre-training of the VLM's vision tower on per-piece labels (`vgmr.training.vision`); max_epochs=0 skips it"""
     train_policy: TrainConfig = field(default_factory=lambda: TrainConfig(
         batch_size=32, lr=3e-4, schedule="cosine", warmup_steps=200, max_epochs=2, patience=2))
@@ -274,12 +279,12 @@ class Config:
     """one round of post-training on D ∪ D_1, ours and ReflectVLM alike, from the pre-trained weights"""
     # The critic and the trigger as in the paper: AdamW, batch 64, at most 100 epochs, early
     # stopping; the critic and the dynamics within a time budget that fits this 2-core CPU.
-    train_critic: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3, max_minutes=12))
+    train_critic: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3, max_minutes=10))
     """the critic (MSE on Δd)"""
     train_trigger: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3))
     """the trigger (eq. 6)"""
     train_dynamics: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, lr=2e-4, max_epochs=30,
-                                                                          max_minutes=20))
+                                                                          max_minutes=15))
     """the diffusion dynamics (DDPM noise objective)"""
 
     def to_dict(self) -> dict[str, Any]:
@@ -323,7 +328,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "env.image_size": 128,
         # The paper's models, loaded from local checkpoint directories (no hub access).
         "data.n_train_tasks": 1000, "data.n_rollout_tasks": 1000, "data.shard_size": 50,
-        "data.horizon": 5, "planner.horizon": 5, "data.demo_noise_rate": 0.0,
+        "data.horizon": 5, "planner.horizon": 5, "data.demo_noise_rate": 0.0, "data.demo_retry_rate": 0.0,
+        "data.describe_source": "demos",  # LLaVA brings its CLIP tower: no vision stage, no perception boards
         "vlm.pretrained_dir": "checkpoints/llava-1.5-13b-hf", "vlm.image_size": 128,
         "vlm.prompt_format": "USER: {prompt} ASSISTANT:", "vlm.dtype": "bfloat16",
         "critic.image_size": 128, "critic.hidden_sizes": [64, 128, 256, 512], "critic.embedding_size": 64,
@@ -520,8 +526,13 @@ def _validate_data(config: Config) -> None:
     for name in ("branch_rate", "p_learner", "describe_rate"):
         if not 0.0 <= getattr(data, name) <= 1.0:
             raise ValueError(f"data.{name}={getattr(data, name)}; allowed: 0 <= {name} <= 1")
-    for name in ("demo_failure_rate", "demo_noise_rate", "branch_failure_rate"):
+    for name in ("demo_failure_rate", "demo_noise_rate", "demo_retry_rate", "branch_failure_rate"):
         if not 0.0 <= getattr(data, name) < 1.0:
             raise ValueError(f"data.{name}={getattr(data, name)}; allowed: 0 <= {name} < 1")
     if data.history_len < config.vlm.history_len:
         raise ValueError(f"data.history_len={data.history_len}; allowed: >= vlm.history_len={config.vlm.history_len}")
+    if data.describe_source not in ("demos", "perception"):
+        raise ValueError(f"data.describe_source={data.describe_source!r}; allowed: 'demos' or 'perception'")
+    if data.describe_source == "perception" and (config.vlm.pretrained_dir or config.train_vision.max_epochs == 0):
+        raise ValueError("data.describe_source='perception' needs the vision stage's boards; allowed only with "
+                         "train_vision.max_epochs > 0 and no vlm.pretrained_dir")

@@ -34,6 +34,7 @@ def test_every_row_is_labelled_by_the_expert(demos):
         assert row.expert_action == expert.act(state)
         assert row.distance == expert.distance(state)
         assert not row.failed
+    assert "retry_rate" not in manifest["params"]  # demos collected before retries existed stay up to date
 
 
 def test_episodes_are_whole_expert_plans_with_their_history(demos):
@@ -63,6 +64,35 @@ def test_noisy_demos_execute_mistakes_and_label_the_expert_at_every_state(tmp_pa
     assert {"expert", "noise", "random"} <= sources
     with pytest.raises(ValueError, match="noise_rate=1.0"):
         collect_demos(out_dir=tmp_path, **{**ARGS, "noise_rate": 1.0})
+
+
+def test_retries_insert_the_held_piece_and_the_next_row_labels_the_recovery(tmp_path):
+    manifest = collect_demos(out_dir=tmp_path, **{**ARGS, "noise_rate": 0.4, "retry_rate": 0.9})
+    rows, retries = _frames(tmp_path, "demos"), 0
+    for _, episode in rows.groupby(["task_seed", "config"]):
+        task = Task.from_json(episode.task.iloc[0])
+        expert, steps = Expert(task), list(episode.itertuples())
+        for row, after in zip(steps, steps[1:]):
+            state = State.from_dict(json.loads(row.state))
+            if state.held is None or row.action != f"insert {state.held}" or row.expert_action == row.action:
+                continue
+            retries += 1
+            assert list(after.history)[-1] == row.action
+            assert after.expert_action == expert.act(State.from_dict(json.loads(after.state)))
+            if transition(task, state, parse_action(row.action, task.colors))[1] is not None:  # refused
+                assert after.state == row.state and after.image == row.image
+    assert retries > 0 and manifest["params"]["retry_rate"] == 0.9
+    with pytest.raises(ValueError, match="retry_rate=1.0"):
+        collect_demos(out_dir=tmp_path, **{**ARGS, "retry_rate": 1.0})
+
+
+def test_a_subset_of_kinds_writes_those_alone_and_the_same_rows(demos, tmp_path):
+    out, _ = demos
+    manifest = collect_demos(out_dir=tmp_path, **ARGS, kinds=("demos",))
+    assert sorted(p.name for p in tmp_path.iterdir() if p.is_dir()) == ["demos"] and set(manifest["rows"]) == {"demos"}
+    assert _frames(tmp_path, "demos").equals(_frames(out, "demos")) and manifest["params"]["kinds"] == ["demos"]
+    with pytest.raises(ValueError, match=r"kinds=\['images'\]; allowed"):
+        collect_demos(out_dir=tmp_path, **ARGS, kinds=("images",))
 
 
 def test_critic_rows_along_the_expert_trajectory(demos):

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from vgmr.config import load_config
-from vgmr.data import DataError
+from vgmr.data import DataError, ImageDataset
 from vgmr.models.common import CONFIG_FILE
 from vgmr.training.pipeline import STAGES, Pipeline
 
@@ -144,7 +144,18 @@ def test_the_training_record_lists_every_stage_with_its_time(trained):
 
 def test_the_vision_stage_is_skipped_when_asked_or_when_a_llava_is_loaded(tmp_path):
     for overrides in ({"train_vision__max_epochs": 0}, {"vlm__pretrained_dir": str(tmp_path / "llava")}):
-        pipeline = Pipeline(load_config("smoke", **overrides), results=tmp_path)
+        pipeline = Pipeline(load_config("smoke", data__describe_source="demos", **overrides), results=tmp_path)
         pipeline.run("vision")  # needs no data: it has nothing to do
         assert not pipeline.uses_vision_stage()
         assert not pipeline.checkpoint("vision").exists() and not pipeline.data_dir("perception").exists()
+
+
+def test_describe_examples_come_from_the_vision_stage_s_boards_when_asked(trained):
+    def described_rows(pipeline):  # the rows the describe examples are drawn from
+        return len(pipeline.policy_examples([(trained.data_dir("demos") / "demos", "demos")]).datasets[1].rows)
+
+    def rows(name):
+        return len(ImageDataset(trained.data_dir(name) / "demos", "demos", columns=("task",)))
+
+    demos = Pipeline(load_config("smoke", data__describe_source="demos"), results=trained.root.parent)
+    assert described_rows(trained) == rows("perception") != rows("demos") == described_rows(demos)

@@ -52,7 +52,7 @@ def main() -> None:
     pipeline = Pipeline(cfg)
     demos = pipeline.data_dir("demos") / "demos"
     unblock = unblocking_rows(demos)
-    base = pipeline._policy_examples([(demos, "demos")])
+    base = pipeline.policy_examples([(demos, "demos")])
     dataset = ConcatDataset([base, *[Subset(PolicyExamples(demos, "demos"), unblock)] * (args.repeat - 1)])
     out = Path(args.out)
     checkpoint = Path("results/default/checkpoints/probe_oversample_unblocking")

@@ -41,7 +41,7 @@ def main() -> None:
     out = Path(f"results/default/probes/{args.name}")
     checkpoint = Path(f"results/default/checkpoints/probe_{args.name}")
     key = fingerprint("probe_pretrain_variant", overrides, args.tower, pipeline.model_fingerprint("pretrain"))
-    dataset = pipeline._policy_examples([(pipeline.data_dir("demos") / "demos", "demos")])
+    dataset = pipeline.policy_examples([(pipeline.data_dir("demos") / "demos", "demos")])
     policy = VLMPolicy(cfg.vlm, seed=cfg.seed)
     if args.tower:
         policy.load_vision_tower(args.tower)

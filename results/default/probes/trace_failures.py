@@ -89,6 +89,10 @@ def summarise(rows: list[dict]) -> None:
         print(f"  {count:3d}  {what}")
     print(f"failed episodes that later got closer than at their first error: {recovered} / {n}")
     print(f"distance at start / at first error (median): {sorted(start_d)[n // 2]} / {sorted(error_d)[n // 2]}")
+    after_refused = Counter(cur["verb"] for prev, cur in zip(rows, rows[1:])
+                            if prev["task_seed"] == cur["task_seed"] and prev["verb"] == "insert"
+                            and not int(prev["valid"]) and cur["kind"] == "held")
+    print("the action right after a refused insert:", dict(after_refused))
     all_steps = [s for steps in episodes.values() for s in steps[:-1]]
     by_kind = Counter(s["kind"] for s in all_steps)
     optimal = Counter(s["kind"] for s in all_steps if int(s["advantage"]) == 1)

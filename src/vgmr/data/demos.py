@@ -22,6 +22,15 @@ learns that "insert C" follows "pick up C" from the history text alone. With pro
 `noise_rate` per step the demonstrator executes such a non-expert action instead (drawn as
 the branches are); every row is still labelled with the expert's action at its state, so
 the noisy steps teach recovery. `noise_rate` = 0 keeps the demos clean expert trajectories.
+
+Why retries: uniform noise almost never shows the mistake that ends most failed closed-loop
+episodes. Holding a piece that cannot go in yet, the cloned policy tries to insert it, and
+having never seen what follows a refused insert, it tries again until the episode runs out
+(results/default/probes/trace_failures/: 3,322 of 3,328 actions after an invalid insert were
+the same insert). With probability `retry_rate` per step, a demonstrator holding a piece that
+the expert would not insert now tries to insert it anyway; the image does not change (or the
+piece goes in where it must come out again) and the next row, labelled with the expert's
+recovery, has that attempt in its history.
 """
 
 from __future__ import annotations
@@ -37,7 +46,7 @@ from vgmr.data.shards import Rows, collect_shards
 from vgmr.data.trajectory import (
     Trajectory, critic_rows, dynamics_rows, episode_rng, run_episode, step_rows, transition_row,
 )
-from vgmr.env import AssemblyEnv, State, Task, all_actions, generate_task, parse_action
+from vgmr.env import Action, AssemblyEnv, State, Task, all_actions, generate_task, parse_action
 from vgmr.env.rules import failed, transition
 
 DEMO_KINDS = ("demos", "critic", "dynamics")
@@ -57,49 +66,69 @@ def collect_demos(
     branch_failure_rate: float = 0.1,
     max_steps: int = 50,
     noise_rate: float = 0.0,
+    retry_rate: float = 0.0,
     seed: int = 0,
     max_shards: int | None = None,
+    kinds: Sequence[str] = DEMO_KINDS,
 ) -> dict[str, Any] | None:
-    """Expert rollouts of `seeds` x configurations 0..n_configs-1 into `out_dir/<kind>/`.
+    """Expert rollouts of `seeds` x configurations 0..n_configs-1 into `out_dir/<kind>/`, for
+    each of `kinds` (a subset of DEMO_KINDS: a consumer of the demos alone skips the rest).
 
     Resumable (see `vgmr.data.shards`); returns the manifest, or None when `max_shards`
     stopped it before the end. `seed` drives the failure draws, the noise and the branches.
     """
+    if not kinds or set(kinds) - set(DEMO_KINDS):
+        raise ValueError(f"kinds={list(kinds)}; allowed: a non-empty subset of {list(DEMO_KINDS)}")
     if n_configs < 1 or shard_size < 1:
         raise ValueError(f"n_configs={n_configs}, shard_size={shard_size}; allowed: both >= 1")
-    if not 0.0 <= noise_rate < 1.0:
-        raise ValueError(f"noise_rate={noise_rate}; allowed: 0 <= noise_rate < 1")
+    for name, rate in (("noise_rate", noise_rate), ("retry_rate", retry_rate)):
+        if not 0.0 <= rate < 1.0:
+            raise ValueError(f"{name}={rate}; allowed: 0 <= {name} < 1")
     params = {
         "stage": "demos", "seeds": [int(s) for s in seeds], "n_configs": n_configs, "level": level,
         "image_size": image_size, "history_len": history_len, "horizon": horizon, "failure_rate": failure_rate,
         "branch_rate": branch_rate, "branch_failure_rate": branch_failure_rate, "max_steps": max_steps,
         "noise_rate": noise_rate, "seed": seed,
     }
+    # Absent at their defaults, so that demos collected before these options existed stay up to date.
+    if retry_rate:
+        params["retry_rate"] = retry_rate
+    if tuple(kinds) != DEMO_KINDS:
+        params["kinds"] = list(kinds)
 
     def collect_task(task_seed: int) -> Rows:
-        rows: Rows = {kind: [] for kind in DEMO_KINDS}
+        rows: Rows = {kind: [] for kind in kinds}
         for config in range(n_configs):
             env = AssemblyEnv(generate_task(task_seed, level, config), image_size=image_size,
                               failure_rate=failure_rate, max_steps=max_steps)
             rng = episode_rng(seed, task_seed, config)
             # Its own stream, so that the branches draw the same with and without noise.
             noise_rng = np.random.default_rng([seed, task_seed, config, 1])
+            # And retries their own, so that the noise draws the same with and without them.
+            retry_rng = np.random.default_rng([seed, task_seed, config, 2])
 
             def choose(obs: dict, history: list[str], expert_action: str) -> tuple[str, None, bool]:
                 noisy, any_action, pick = noise_rng.random() < noise_rate, noise_rng.random() < 0.5, noise_rng.random()
+                state, retry = env.get_state(), retry_rng.random() < retry_rate
+                insert = None if state.held is None else str(Action("insert", state.held))
+                if retry and insert not in (None, expert_action):
+                    return insert, None, False
                 if not noisy:
                     return expert_action, None, False
-                return non_expert_action(env.task, env.get_state(), expert_action, any_action, pick), None, False
+                return non_expert_action(env.task, state, expert_action, any_action, pick), None, False
 
             traj = run_episode(env, choose, reset_seed=int(rng.integers(2**31)))
-            rows["demos"] += [{**row, "action": traj.actions[t], "failed": traj.failed[t]}
-                              for t, row in enumerate(step_rows(traj, history_len))]
-            rows["critic"] += critic_rows(traj, horizon, source="demos")
-            rows["dynamics"] += dynamics_rows(traj) + branch_rows(env, traj, rng, branch_rate, branch_failure_rate)
+            if "demos" in rows:
+                rows["demos"] += [{**row, "action": traj.actions[t], "failed": traj.failed[t]}
+                                  for t, row in enumerate(step_rows(traj, history_len))]
+            if "critic" in rows:
+                rows["critic"] += critic_rows(traj, horizon, source="demos")
+            if "dynamics" in rows:  # branches draw from rng after the episode, so they cannot shift it
+                rows["dynamics"] += dynamics_rows(traj) + branch_rows(env, traj, rng, branch_rate, branch_failure_rate)
             env.close()
         return rows
 
-    return collect_shards(out_dir, params, list(seeds), shard_size, DEMO_KINDS, collect_task,
+    return collect_shards(out_dir, params, list(seeds), shard_size, kinds, collect_task,
                           desc="expert demos", max_shards=max_shards)
 
 

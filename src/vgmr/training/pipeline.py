@@ -146,8 +146,8 @@ class Pipeline:
                              image_size=env.image_size, history_len=data.history_len, horizon=data.horizon,
                              shard_size=data.shard_size, failure_rate=data.demo_failure_rate,
                              branch_rate=data.branch_rate, branch_failure_rate=data.branch_failure_rate,
-                             noise_rate=data.demo_noise_rate, max_steps=env.max_steps, seed=cfg.seed,
-                             max_shards=max_shards)
+                             noise_rate=data.demo_noise_rate, retry_rate=data.demo_retry_rate, max_steps=env.max_steps,
+                             seed=cfg.seed, max_shards=max_shards)
 
     def uses_vision_stage(self) -> bool:
         """A loaded LLaVA brings its pre-trained CLIP tower; `train_vision.max_epochs=0` opts out."""
@@ -172,15 +172,15 @@ class Pipeline:
         if data.n_perception_tasks > len(seeds):
             raise ValueError(f"data.n_perception_tasks={data.n_perception_tasks}; allowed: at most {len(seeds)}, "
                              "the train seeds that are not tuning or held-out ones")
-        # No branches: the vision tower needs the executed states only, not extra transitions.
+        # The demos kind alone and no retries: the vision tower needs board states, not transitions or histories.
         return collect_demos(seeds[: data.n_perception_tasks], 1, self.data_dir("perception"), level=env.level,
                              image_size=env.image_size, history_len=data.history_len, horizon=data.horizon,
-                             shard_size=data.shard_size, branch_rate=0.0, noise_rate=data.demo_noise_rate,
-                             max_steps=env.max_steps, seed=self.config.seed)
+                             shard_size=data.shard_size, noise_rate=data.demo_noise_rate, max_steps=env.max_steps,
+                             seed=self.config.seed, kinds=("demos",))
 
     def _pretrain(self) -> None:
         cfg = self.config
-        inputs = [self._data_fingerprint("demos")]
+        inputs = [self._data_fingerprint("demos"), *self._describe_inputs()]
         if self.uses_vision_stage():  # only then: checkpoints pre-trained without one stay up to date
             inputs.append(self.model_fingerprint("vision"))
         key = fingerprint("pretrain", training_fields(cfg.vlm), asdict(cfg.train_policy), cfg.seed, cfg.data.describe_rate,
@@ -188,16 +188,23 @@ class Pipeline:
         policy = VLMPolicy(cfg.vlm, seed=cfg.seed)
         if self.uses_vision_stage():
             policy.load_vision_tower(self.checkpoint("vision") / "best")
-        train_policy(policy, self._policy_examples([(self.data_dir("demos") / "demos", "demos")]),
+        train_policy(policy, self.policy_examples([(self.data_dir("demos") / "demos", "demos")]),
                      cfg.train_policy, self.checkpoint("pretrain"), key, seed=cfg.seed, run_config=cfg)
 
-    def _policy_examples(self, sources: list[tuple[Path, str]]) -> Dataset:
-        """`sources` as policy examples, plus describe examples on the demonstrations when asked."""
+    def policy_examples(self, sources: list[tuple[Path, str]]) -> Dataset:
+        """`sources` as policy examples, plus describe examples on `data.describe_source`'s rows when asked."""
         dataset = examples(sources)
-        rate = self.config.data.describe_rate
-        if rate == 0:
+        data = self.config.data
+        if data.describe_rate == 0:
             return dataset
-        return ConcatDataset([dataset, SceneExamples(self.data_dir("demos") / "demos", rate, seed=self.config.seed)])
+        scenes = SceneExamples(self.data_dir(data.describe_source) / "demos", data.describe_rate, seed=self.config.seed)
+        return ConcatDataset([dataset, scenes])
+
+    def _describe_inputs(self) -> list[str]:
+        """What the describe examples add to a policy's fingerprint: the perception data's when
+        they come from it (none for the demos, which the fingerprint has already)."""
+        data = self.config.data
+        return [self._data_fingerprint("perception")] if data.describe_rate and data.describe_source == "perception" else []
 
     def _rollouts(self) -> None:
         cfg, data, env = self.config, self.config.data, self.config.env
@@ -214,8 +221,8 @@ class Pipeline:
         demos, rollouts = self.data_dir("demos"), self.data_dir("rollouts")
         key = fingerprint(name, training_fields(cfg.vlm), asdict(cfg.train_posttrain), cfg.seed, cfg.data.describe_rate,
                           self._data_fingerprint("demos"), self._data_fingerprint("rollouts"),
-                          self.model_fingerprint("pretrain"))
-        dataset = self._policy_examples([(demos / "demos", "demos"), (rollouts / "propose", "propose"),
+                          self.model_fingerprint("pretrain"), *self._describe_inputs())
+        dataset = self.policy_examples([(demos / "demos", "demos"), (rollouts / "propose", "propose"),
                                          (rollouts / reflect_kind, reflect_kind)])
         train_policy(self.load_policy("pretrain"), dataset, cfg.train_posttrain, self.checkpoint(name), key,
                      seed=cfg.seed, run_config=cfg)
