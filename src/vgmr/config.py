@@ -160,7 +160,8 @@ class DataConfig:
     p_learner: float = 0.5
     """p of Algorithm 1: probability of executing the learner's action rather than the expert's (not given in the paper)"""
     describe_rate: float = 0.5
-    """share of demonstration rows that also train the VLM to describe its images (off-board pieces, piece in hand, goal order); 0: none"""
+    """share of the rows of describe_source that also train the VLM to describe its images (off-board pieces, piece in
+    hand, goal order); 0: none"""
     describe_source: str = "perception"
     """whose rows the describe examples are made from: "demos", or "perception" (the vision stage's boards: more
     goal images than the demos' n_train_tasks, so that reading the goal's order is learnt from more boards)"""

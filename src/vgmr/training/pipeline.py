@@ -223,7 +223,7 @@ class Pipeline:
                           self._data_fingerprint("demos"), self._data_fingerprint("rollouts"),
                           self.model_fingerprint("pretrain"), *self._describe_inputs())
         dataset = self.policy_examples([(demos / "demos", "demos"), (rollouts / "propose", "propose"),
-                                         (rollouts / reflect_kind, reflect_kind)])
+                                        (rollouts / reflect_kind, reflect_kind)])
         train_policy(self.load_policy("pretrain"), dataset, cfg.train_posttrain, self.checkpoint(name), key,
                      seed=cfg.seed, run_config=cfg)
 
