@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 
-from vgmr.data import DataError, ImageDataset, check_params, collect_demos, decode_image, read_dataset
+from vgmr.data import DEMO_KINDS, DataError, ImageDataset, check_params, collect_demos, decode_image, read_dataset
 from vgmr.env import AssemblyEnv, Expert, State, Task, parse_action
 from vgmr.env.rules import failed, transition
 from vgmr.seeds import load_seeds
@@ -34,7 +34,7 @@ def test_every_row_is_labelled_by_the_expert(demos):
         assert row.expert_action == expert.act(state)
         assert row.distance == expert.distance(state)
         assert not row.failed
-    assert "retry_rate" not in manifest["params"]  # demos collected before retries existed stay up to date
+    assert manifest["params"]["retry_rate"] == 0.0 and manifest["params"]["kinds"] == list(DEMO_KINDS)
 
 
 def test_episodes_are_whole_expert_plans_with_their_history(demos):

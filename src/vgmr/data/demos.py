@@ -88,13 +88,8 @@ def collect_demos(
         "stage": "demos", "seeds": [int(s) for s in seeds], "n_configs": n_configs, "level": level,
         "image_size": image_size, "history_len": history_len, "horizon": horizon, "failure_rate": failure_rate,
         "branch_rate": branch_rate, "branch_failure_rate": branch_failure_rate, "max_steps": max_steps,
-        "noise_rate": noise_rate, "seed": seed,
+        "noise_rate": noise_rate, "retry_rate": retry_rate, "kinds": list(kinds), "seed": seed,
     }
-    # Absent at their defaults, so that demos collected before these options existed stay up to date.
-    if retry_rate:
-        params["retry_rate"] = retry_rate
-    if tuple(kinds) != DEMO_KINDS:
-        params["kinds"] = list(kinds)
 
     def collect_task(task_seed: int) -> Rows:
         rows: Rows = {kind: [] for kind in kinds}
