@@ -40,6 +40,8 @@ def test_invalid_values_name_the_value_and_the_range():
         load_config("default", train_critic__warmup_steps=-1)
     with pytest.raises(ValueError, match="data.describe_rate=2; allowed"):
         load_config("default", data__describe_rate=2)
+    with pytest.raises(ValueError, match="data.replay_rate=0; allowed: 0 < replay_rate <= 1"):
+        load_config("default", data__replay_rate=0)
     with pytest.raises(ValueError, match="planner.horizon=5 but data.horizon=3"):
         load_config("default", planner__horizon=5)
     assert load_config("default", planner__horizon=5, data__horizon=5).planner.horizon == 5

@@ -165,6 +165,10 @@ class DataConfig:
     describe_source: str = "perception"
     """whose rows the describe examples are made from: "demos", or "perception" (the vision stage's boards: more
     goal images than the demos' n_train_tasks, so that reading the goal's order is learnt from more boards)"""
+    replay_rate: float = 0.25
+    """share of the pre-training examples D (demonstrations and their describe examples, a seeded subset) that
+    post-training replays beside D_1; 1: all of D, as eq. 1 (the paper). `default` replays a quarter to fit its
+    CPU budget, so that D_1's on-policy rows weigh about as much as the replayed ones"""
     n_rollout_tasks: int = 400
     """post-training tasks (the first train seeds) the policy is rolled out on (paper: 1,000)"""
     n_rollout_configs: int = 1
@@ -330,6 +334,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         # The paper's models, loaded from local checkpoint directories (no hub access).
         "data.n_train_tasks": 1000, "data.n_rollout_tasks": 1000, "data.shard_size": 50,
         "data.horizon": 5, "planner.horizon": 5, "data.demo_noise_rate": 0.0, "data.demo_retry_rate": 0.0,
+        "data.replay_rate": 1.0,
         "data.describe_source": "demos",  # LLaVA brings its CLIP tower: no vision stage, no perception boards
         "vlm.pretrained_dir": "checkpoints/llava-1.5-13b-hf", "vlm.image_size": 128,
         "vlm.prompt_format": "USER: {prompt} ASSISTANT:", "vlm.dtype": "bfloat16",
@@ -534,6 +539,8 @@ def _validate_data(config: Config) -> None:
         raise ValueError(f"data.history_len={data.history_len}; allowed: >= vlm.history_len={config.vlm.history_len}")
     if data.describe_source not in ("demos", "perception"):
         raise ValueError(f"data.describe_source={data.describe_source!r}; allowed: 'demos' or 'perception'")
+    if not 0.0 < data.replay_rate <= 1.0:
+        raise ValueError(f"data.replay_rate={data.replay_rate}; allowed: 0 < replay_rate <= 1")
     if data.describe_source == "perception" and (config.vlm.pretrained_dir or config.train_vision.max_epochs == 0):
         raise ValueError("data.describe_source='perception' needs the vision stage's boards; allowed only with "
                          "train_vision.max_epochs > 0 and no vlm.pretrained_dir")

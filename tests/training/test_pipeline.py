@@ -6,9 +6,10 @@ import pytest
 import torch
 
 from vgmr.config import load_config
-from vgmr.data import DataError, ImageDataset
+from vgmr.data import DataError, ImageDataset, load_manifest
 from vgmr.models.common import CONFIG_FILE
 from vgmr.training.pipeline import STAGES, Pipeline
+from vgmr.training.policy import seeded_share
 
 
 @pytest.fixture(scope="module")
@@ -150,9 +151,26 @@ def test_the_vision_stage_is_skipped_when_asked_or_when_a_llava_is_loaded(tmp_pa
         assert not pipeline.checkpoint("vision").exists() and not pipeline.data_dir("perception").exists()
 
 
+def test_post_training_replays_a_seeded_share_of_the_pre_training_examples(trained):
+    def examples_seen(name):
+        done = json.loads((trained.checkpoint(name) / "done.json").read_text())
+        return done["n_train"] + done["n_val"]
+
+    pretraining, rollouts = examples_seen("pretrain"), load_manifest(trained.data_dir("rollouts"))["rows"]
+    replayed = round(trained.config.data.replay_rate * pretraining)
+    assert 0 < replayed < pretraining
+    assert examples_seen("posttrain") == replayed + rollouts["propose"] + rollouts["reflect"]
+    assert examples_seen("reflectvlm") == replayed + rollouts["propose"] + rollouts["reflect_image"]
+    share = seeded_share(trained.pretraining_examples(), 0.25, seed=0)
+    assert share.indices == seeded_share(trained.pretraining_examples(), 0.25, seed=0).indices
+    assert len(set(share.indices)) == len(share.indices) == replayed
+    with pytest.raises(ValueError, match="share 1.5; allowed: 0 < rate <= 1"):
+        seeded_share(share, 1.5)
+
+
 def test_describe_examples_come_from_the_vision_stage_s_boards_when_asked(trained):
     def described_rows(pipeline):  # the rows the describe examples are drawn from
-        return len(pipeline.policy_examples([(trained.data_dir("demos") / "demos", "demos")]).datasets[1].rows)
+        return len(pipeline.pretraining_examples().datasets[1].rows)
 
     def rows(name):
         return len(ImageDataset(trained.data_dir(name) / "demos", "demos", columns=("task",)))

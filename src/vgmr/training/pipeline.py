@@ -34,7 +34,7 @@ from vgmr.provenance import run_info, write_json_atomic
 from vgmr.seeds import load_seeds
 from vgmr.training import components
 from vgmr.training.loop import is_up_to_date
-from vgmr.training.policy import SceneExamples, examples, train_policy
+from vgmr.training.policy import SceneExamples, examples, seeded_share, train_policy
 from vgmr.training.vision import PerceptionObjective, train_vision
 
 STAGES = ("demos", "vision", "pretrain", "rollouts", "posttrain", "reflectvlm", "critic", "trigger", "dynamics")
@@ -188,12 +188,12 @@ class Pipeline:
         policy = VLMPolicy(cfg.vlm, seed=cfg.seed)
         if self.uses_vision_stage():
             policy.load_vision_tower(self.checkpoint("vision") / "best")
-        train_policy(policy, self.policy_examples([(self.data_dir("demos") / "demos", "demos")]),
-                     cfg.train_policy, self.checkpoint("pretrain"), key, seed=cfg.seed, run_config=cfg)
+        train_policy(policy, self.pretraining_examples(), cfg.train_policy, self.checkpoint("pretrain"), key,
+                     seed=cfg.seed, run_config=cfg)
 
-    def policy_examples(self, sources: list[tuple[Path, str]]) -> Dataset:
-        """`sources` as policy examples, plus describe examples on `data.describe_source`'s rows when asked."""
-        dataset = examples(sources)
+    def pretraining_examples(self) -> Dataset:
+        """D: the demonstrations as propose examples, plus describe examples on `data.describe_source`'s rows when asked."""
+        dataset = examples([(self.data_dir("demos") / "demos", "demos")])
         data = self.config.data
         if data.describe_rate == 0:
             return dataset
@@ -216,14 +216,15 @@ class Pipeline:
                          seed=cfg.seed, policy_id=policy_id)
 
     def _post_train(self, name: str, reflect_kind: str) -> None:
-        """One round of post-training from the pre-trained weights on D ∪ D_1 (eq. 1)."""
-        cfg = self.config
-        demos, rollouts = self.data_dir("demos"), self.data_dir("rollouts")
+        """One round of post-training from the pre-trained weights on D ∪ D_1 (eq. 1), D subsampled
+        to its share `data.replay_rate`."""
+        cfg, rollouts = self.config, self.data_dir("rollouts")
         key = fingerprint(name, training_fields(cfg.vlm), asdict(cfg.train_posttrain), cfg.seed, cfg.data.describe_rate,
-                          self._data_fingerprint("demos"), self._data_fingerprint("rollouts"),
+                          cfg.data.replay_rate, self._data_fingerprint("demos"), self._data_fingerprint("rollouts"),
                           self.model_fingerprint("pretrain"), *self._describe_inputs())
-        dataset = self.policy_examples([(demos / "demos", "demos"), (rollouts / "propose", "propose"),
-                                        (rollouts / reflect_kind, reflect_kind)])
+        replayed = seeded_share(self.pretraining_examples(), cfg.data.replay_rate, seed=cfg.seed)
+        dataset = ConcatDataset([replayed, examples([(rollouts / "propose", "propose"),
+                                                     (rollouts / reflect_kind, reflect_kind)])])
         train_policy(self.load_policy("pretrain"), dataset, cfg.train_posttrain, self.checkpoint(name), key,
                      seed=cfg.seed, run_config=cfg)
 

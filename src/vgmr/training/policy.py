@@ -3,7 +3,8 @@
 Pre-training uses the expert demonstrations (propose examples). Post-training uses
 D ∪ D_1: the demonstrations plus the rollouts' propose rows and their reflect rows
 (ours: plan + Δd; ReflectVLM: plan + future image), each asking for a*_t.
-Both may add describe examples (`SceneExamples`) on a share of the demonstration rows.
+Both may add describe examples (`SceneExamples`) on a share of the demonstration rows;
+post-training may replay a seeded share of D (`seeded_share`).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from torch.utils.data import ConcatDataset, Dataset
+from torch.utils.data import ConcatDataset, Dataset, Subset
 
 from vgmr.config import TrainConfig
 from vgmr.data import ImageDataset
@@ -82,6 +83,17 @@ class SceneExamples(Dataset):
 def examples(sources: Sequence[tuple[str | Path, str]]) -> Dataset:
     """The union of (directory, kind) sources, e.g. D ∪ D_1 for post-training."""
     return ConcatDataset([PolicyExamples(path, kind) for path, kind in sources])
+
+
+def seeded_share(dataset: Dataset, rate: float, seed: int = 0) -> Dataset:
+    """A seeded subset of round(rate * len) examples of `dataset` (at least one); all of it at rate 1."""
+    if not 0 < rate <= 1:
+        raise ValueError(f"share {rate}; allowed: 0 < rate <= 1")
+    if rate == 1:
+        return dataset
+    count = max(1, round(rate * len(dataset)))
+    chosen = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(seed))[:count]
+    return Subset(dataset, chosen.sort().values.tolist())
 
 
 class PolicyObjective(torch.nn.Module):
