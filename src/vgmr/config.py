@@ -93,7 +93,8 @@ class TriggerConfig:
     positive_weight: float = 1.0
     """w*alpha_3 of eq. 6: weight of the positive (proposal = expert) term of the BCE; < 1 down-weights the majority class"""
     threshold: float = 0.5
-    """confidence at or above which the planner exits early with the proposal"""
+    """confidence at or above which the planner exits early with the proposal; at `default`, the most successful
+    threshold whose time per step stays within 0.6x ReflectVLM's on the tuning tasks (results/default/tuning/)"""
 
     INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = ("threshold",)
 
@@ -324,11 +325,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "train_dynamics.batch_size": 8, "train_dynamics.max_epochs": 2,
         "planner.horizon": 2, "data.horizon": 2, "planner.num_paths": 2, "planner.mcts_simulations": 4,
     },
-    "default": {
-        # Tuned on 100 train tasks (results/default/tuning/): the most successful threshold whose
-        # time per step stays within 0.6x ReflectVLM's there, on this CPU (0.5: 0.82x).
-        "trigger.threshold": 0.4,
-    },
+    "default": {},
     "paper": {
         "env.image_size": 128,
         # The paper's models, loaded from local checkpoint directories (no hub access).
