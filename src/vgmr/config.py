@@ -80,6 +80,9 @@ class CriticConfig:
     """channels of the four stages (ResNet-34 proper: 64-128-256-512)"""
     embedding_size: int = 16
     """channels of the stem convolution (ResNet-34 proper: 64)"""
+    plan_embedding_size: int = 16
+    """size of the learned embedding of the plan's actions that the head reads beside the images; 0 reads the images
+    alone, as the paper's critic does. The plan tells the critic what was done when the imagined future is blurred"""
 
 
 @dataclass
@@ -251,7 +254,8 @@ class TrainConfig:
     val_fraction: float = 0.1
     """share of examples held out for validation (the paper: a 9:1 split)"""
     max_minutes: float = 0.0
-    """wall-clock budget of the stage in minutes: training stops at the first step past it, validates and finishes (0: none)"""
+    """opt-in wall-clock cap for interactive runs, in minutes: training stops at the first step past it, validates and
+    finishes (0: none). The presets leave it off: a time cap trains a different model on a faster or busier machine"""
     checkpoint_every: int = 0
     """optimiser steps between mid-epoch checkpoints (0: at epoch ends only)"""
 
@@ -274,8 +278,9 @@ class Config:
     zero_shot: ZeroShotConfig = field(default_factory=ZeroShotConfig)
     # The VLM: a cosine schedule over a fixed number of epochs, which the CPU budget sets
     # (early stopping never triggers within it).
-    # The vision tower within 6 minutes: 15 read the held-out boards no better (README, probes).
-    train_vision: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3, max_minutes=6))
+    # Budgets are epochs, so that one config trains one model on any machine. The vision tower:
+    # 3 epochs (about 6 minutes on 2 cores); longer training read the held-out boards no better.
+    train_vision: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3, max_epochs=3))
     """pre-training of the VLM's vision tower on per-piece labels (`vgmr.training.vision`); max_epochs=0 skips it"""
     train_policy: TrainConfig = field(default_factory=lambda: TrainConfig(
         batch_size=32, lr=3e-4, schedule="cosine", warmup_steps=200, max_epochs=2, patience=2))
@@ -283,14 +288,14 @@ class Config:
     train_posttrain: TrainConfig = field(default_factory=lambda: TrainConfig(
         batch_size=32, lr=2e-4, schedule="cosine", warmup_steps=100, max_epochs=1, patience=1))
     """one round of post-training on D ∪ D_1, ours and ReflectVLM alike, from the pre-trained weights"""
-    # The critic and the trigger as in the paper: AdamW, batch 64, at most 100 epochs, early
-    # stopping; the critic and the dynamics within a time budget that fits this 2-core CPU.
-    train_critic: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3, max_minutes=10))
+    # The critic and the trigger as in the paper: AdamW, batch 64, early stopping; the critic and
+    # the dynamics with the epochs that fit a 2-core CPU's budget (a cosine decay converges the
+    # critic within them).
+    train_critic: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3, schedule="cosine", max_epochs=4))
     """the critic (MSE on Δd)"""
     train_trigger: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3))
     """the trigger (eq. 6)"""
-    train_dynamics: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, lr=2e-4, max_epochs=30,
-                                                                          max_minutes=15))
+    train_dynamics: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, lr=2e-4, max_epochs=1))
     """the diffusion dynamics (DDPM noise objective)"""
 
     def to_dict(self) -> dict[str, Any]:
@@ -336,12 +341,13 @@ PRESETS: dict[str, dict[str, Any]] = {
         "vlm.pretrained_dir": "checkpoints/llava-1.5-13b-hf", "vlm.image_size": 128,
         "vlm.prompt_format": "USER: {prompt} ASSISTANT:", "vlm.dtype": "bfloat16",
         "critic.image_size": 128, "critic.hidden_sizes": [64, 128, 256, 512], "critic.embedding_size": 64,
+        "critic.plan_embedding_size": 0,
         "trigger.in_features": 5120,
         "dynamics.pretrained_dir": "checkpoints/instruct-pix2pix", "dynamics.image_size": 128,
         "dynamics.num_inference_steps": 20, "dynamics.guidance_scale": 7.5, "dynamics.dtype": "float16",
         # LLaVA-1.5's fine-tuning learning rate (a 13B model, not a from-scratch one).
         "train_policy.lr": 2e-5, "train_posttrain.lr": 2e-5,
-        "train_critic.max_minutes": 0, "train_dynamics.max_minutes": 0,
+        "train_critic.max_epochs": 100, "train_critic.schedule": "constant", "train_dynamics.max_epochs": 30,
     },
 }
 
