@@ -20,7 +20,7 @@ from vgmr.env import AssemblyEnv, Expert, State, Task
 from vgmr.env.rules import is_success
 from vgmr.models import Context, VLMPolicy
 from vgmr.planner.agent import timed
-from vgmr.planner.search import next_state
+from vgmr.env.rules import next_state
 
 
 @dataclass

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from vgmr.env.actions import DONE, Action
+from vgmr.env.actions import DONE, Action, ActionParseError, parse_action
 from vgmr.env.task import PLACEMENTS, Task
 
 
@@ -114,3 +114,11 @@ def failed(state: State, action: Action) -> State:
 
 def is_success(state: State) -> bool:
     return all(p == "inserted" for _, p in state.placements)
+
+
+def next_state(task: Task, state: State, action: str) -> State:
+    """The rules' s' for the action text at ε = 0; malformed or invalid actions change nothing."""
+    try:
+        return transition(task, state, parse_action(action, task.colors))[0]
+    except ActionParseError:
+        return state

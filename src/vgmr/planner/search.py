@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vgmr.env import ActionParseError, State, Task, parse_action
-from vgmr.env.rules import transition
+from vgmr.env import State, Task
+from vgmr.env.rules import next_state
 from vgmr.models import Context, Proposal, VLMPolicy
 from vgmr.models.dynamics import Dynamics
 
@@ -33,14 +33,6 @@ class ImaginedPath:
     """imagined I_{t+1} .. I_{t+h}"""
     states: list[State] = field(default_factory=list)
     """s_{t+1} .. s_{t+h} by the rules, when the true state s_t was given"""
-
-
-def next_state(task: Task, state: State, action: str) -> State:
-    """The rules' s' for `action` at ε = 0; malformed or invalid actions change nothing."""
-    try:
-        return transition(task, state, parse_action(action, task.colors))[0]
-    except ActionParseError:
-        return state
 
 
 def _advance(paths: list[ImaginedPath], parents: list[np.ndarray], parent_states: list[State] | None,
