@@ -37,18 +37,19 @@ def validation_rows(dataset: Dataset, config: TrainConfig, seed: int, limit: int
 
 @torch.no_grad()
 def critic_predictions(critic: Critic, images: np.ndarray, futures: np.ndarray, goals: np.ndarray,
-                       batch_size: int = 64) -> np.ndarray:
+                       plans: Sequence[Sequence[str]], batch_size: int = 64) -> np.ndarray:
     critic.eval()
-    out = [critic(images[i:i + batch_size], futures[i:i + batch_size], goals[i:i + batch_size]).cpu().numpy()
+    out = [critic(images[i:i + batch_size], futures[i:i + batch_size], goals[i:i + batch_size],
+                  plans[i:i + batch_size]).cpu().numpy()
            for i in range(0, len(images), batch_size)]
     return np.concatenate(out)
 
 
 def critic_metrics(critic: Critic, rows: dict[str, Any]) -> dict[str, float]:
     """MAE and Pearson r of the critic's Δd on stacked critic rows (`stack_rows`: image,
-    future_image, goal_image, delta_d)."""
+    future_image, goal_image, plan, delta_d)."""
     truth = np.asarray(rows["delta_d"], dtype=np.float64)
-    predicted = critic_predictions(critic, rows["image"], rows["future_image"], rows["goal_image"])
+    predicted = critic_predictions(critic, rows["image"], rows["future_image"], rows["goal_image"], rows["plan"])
     return {"mae": float(np.abs(predicted - truth).mean()), "pearson_r": _pearson(predicted, truth), "n": len(truth)}
 
 
@@ -93,7 +94,7 @@ def dynamics_metrics(dynamics: Dynamics, critic: Critic, transitions: dict[str, 
 
     def sign_agreement(frames: np.ndarray) -> float:
         # Rounded as the planner verbalises it: |Δd| < 0.5 reads "does not change the distance".
-        return float((np.sign(np.round(critic_predictions(critic, images, frames, goals))) == truth).mean())
+        return float((np.sign(np.round(critic_predictions(critic, images, frames, goals, futures["plan"]))) == truth).mean())
 
     return {"psnr_next": float(psnr(next_frames, transitions["next_image"]).mean()),
             "psnr_future": float(psnr(imagined, true_futures).mean()),
@@ -101,13 +102,15 @@ def dynamics_metrics(dynamics: Dynamics, critic: Critic, transitions: dict[str, 
             "n_transitions": len(next_frames), "n_futures": len(imagined)}
 
 
-def write_validation(pipeline: Any, task_seeds: Sequence[int], limit: int = 256) -> tuple[dict, Path]:
+def write_validation(pipeline: Any, task_seeds: Sequence[int], limit: int = 256,
+                     reflection_states: int = 100) -> tuple[dict, Path]:
     """`validate_pipeline`, saved with the config, revision and seeds as <results>/<scale>/validation.json."""
     from vgmr.provenance import run_info, write_json_atomic
 
-    metrics = validate_pipeline(pipeline, task_seeds, limit=limit)
+    metrics = validate_pipeline(pipeline, task_seeds, limit=limit, reflection_states=reflection_states)
     out = pipeline.root / "validation.json"
-    write_json_atomic(out, run_info(pipeline.config, metrics=metrics, task_seeds=list(task_seeds), limit=limit))
+    write_json_atomic(out, run_info(pipeline.config, metrics=metrics, task_seeds=list(task_seeds), limit=limit,
+                                    reflection_states=reflection_states))
     return metrics, out
 
 
@@ -117,14 +120,18 @@ def _pearson(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.corrcoef(x, y)[0, 1])
 
 
-def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 256) -> dict[str, dict[str, float]]:
+def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 256,
+                      reflection_states: int = 100) -> dict[str, dict[str, float]]:
     """Every model of a trained pipeline on its held-out data: proposal accuracy of the three
     policies on `heldout_seeds` (configuration 0), how well the pre- and post-trained ones
     describe those states ("describe_<policy>", when trained to), what the pre-trained vision
-    tower's head reads there ("vision", when the vision stage ran), and the post-trained
-    policy's reflection there with the oracle value ("reflection_oracle"); the critic, the trigger and the
-    dynamics on their validation splits (at most `limit` rows each)."""
-    from vgmr.evaluation.accuracy import describe_accuracy, proposal_accuracy, reflection_accuracy, vision_accuracy
+    tower's head reads there ("vision", when the vision stage ran), the post-trained policy's
+    reflection there on every step ("reflection_<value>_<dynamics>", the oracle's and the critic's
+    Δd on simulated and imagined futures, at most `reflection_states` states each), and whether its reflect
+    prompt reads the feedback ("feedback_sensitivity"); the critic, the trigger and the dynamics
+    on their validation splits (at most `limit` rows each)."""
+    from vgmr.evaluation.accuracy import (describe_accuracy, feedback_sensitivity, proposal_accuracy,
+                                          reflection_accuracy, vision_accuracy)
     from vgmr.models.dynamics import SimDynamics
     from vgmr.planner.agent import ValueGuidedAgent
     from vgmr.training import components
@@ -139,13 +146,19 @@ def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 
                                                             cfg.env.image_size)
     if pipeline.uses_vision_stage():
         metrics["vision"] = vision_accuracy(pipeline.load_vision(), heldout_seeds, 1, cfg.env.level, cfg.env.image_size)
-    reflecting = ValueGuidedAgent(policies["posttrain"], SimDynamics(image_size=cfg.env.image_size),
-                                  dataclasses.replace(cfg.planner, value="oracle", use_trigger=False))
-    metrics["reflection_oracle"] = reflection_accuracy(reflecting, heldout_seeds, 1, cfg.env.level, cfg.env.image_size)
-    critic = pipeline.load_critic()
+    critic, imagined = pipeline.load_critic(), pipeline.load_dynamics()
+    where = dict(seeds=heldout_seeds, n_configs=1, level=cfg.env.level, image_size=cfg.env.image_size,
+                 max_states=reflection_states)
+    for dynamics_name, dynamics in (("sim", SimDynamics(image_size=cfg.env.image_size)), ("diffusion", imagined)):
+        for value in ("oracle", "critic"):
+            agent = ValueGuidedAgent(policies["posttrain"], dynamics,
+                                     dataclasses.replace(cfg.planner, value=value, use_trigger=False), critic=critic)
+            metrics[f"reflection_{value}_{dynamics_name}"] = reflection_accuracy(agent, **where)
+            if value == "oracle" and dynamics_name == "sim":
+                metrics["feedback_sensitivity"] = feedback_sensitivity(agent, **where)
     sources = [pipeline.data_dir(name) / "critic" for name in ("demos", "rollouts")]
     critic_rows = components.stack_rows(validation_rows(
-        components.image_rows(sources, "critic", (*components.CRITIC_COLUMNS, "plan")), cfg.train_critic, cfg.seed, limit))
+        components.image_rows(sources, "critic", components.CRITIC_COLUMNS), cfg.train_critic, cfg.seed, limit))
     metrics["critic"] = critic_metrics(critic, critic_rows)
     hidden, labels = components.trigger_tensors(pipeline.data_dir("trigger") / "trigger")
     _, val = split_indices(len(labels), cfg.train_trigger.val_fraction, cfg.seed)
@@ -153,5 +166,5 @@ def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 
     sources = [pipeline.data_dir(name) / "dynamics" for name in ("demos", "rollouts")]
     transitions = components.stack_rows(validation_rows(
         components.image_rows(sources, "dynamics", components.DYNAMICS_COLUMNS), cfg.train_dynamics, cfg.seed, limit))
-    metrics["dynamics"] = dynamics_metrics(pipeline.load_dynamics(), critic, transitions, critic_rows)
+    metrics["dynamics"] = dynamics_metrics(imagined, critic, transitions, critic_rows)
     return metrics

@@ -22,7 +22,7 @@ from vgmr.models.dynamics import DiffusionDynamics
 from vgmr.training.loop import FitResult, fit
 from vgmr.training.policy import task_colors
 
-CRITIC_COLUMNS = ("image", "future_image", "goal_image", "delta_d")
+CRITIC_COLUMNS = ("image", "future_image", "goal_image", "plan", "delta_d")
 DYNAMICS_COLUMNS = ("image", "action", "next_image")
 
 
@@ -45,7 +45,8 @@ class CriticObjective(torch.nn.Module):
         self.critic = critic
 
     def forward(self, batch: dict[str, Any]) -> torch.Tensor:
-        return self.critic.loss(batch["image"], batch["future_image"], batch["goal_image"], batch["delta_d"])
+        return self.critic.loss(batch["image"], batch["future_image"], batch["goal_image"], batch["delta_d"],
+                                plans=batch["plan"])
 
 
 class TriggerObjective(torch.nn.Module):
