@@ -175,6 +175,9 @@ class DataConfig:
     CPU budget, so that D_1's on-policy rows weigh about as much as the replayed ones"""
     n_rollout_tasks: int = 400
     """post-training tasks (the first train seeds) the policy is rolled out on (paper: 1,000)"""
+    plan_noise_rate: float = 0.25
+    """per continuation step of a search plan (`vgmr.data.search_plans`), probability of a random well-formed action
+    instead of the expert's: the policy's own continuations at inference are imperfect too"""
     n_rollout_configs: int = 1
     """initial configurations per rollout task (paper: one trajectory per task, 1k in all)"""
     shard_size: int = 20
@@ -201,6 +204,12 @@ class PlannerConfig:
     """α2: weight of the reference in contrastive decoding"""
     gamma: float = 0.3
     """γ: JSD (natural log) below which a suboptimal reference is still complementary"""
+    tie_margin: float = 0.0
+    """paths whose Δd is within this margin of the best are tied with it and rank by probability; 0: the paper's
+    ranking by Δd alone (a learned critic's floats never tie, so its noise picks among paths it cannot tell apart)"""
+    plausibility: float = 0.0
+    """β of visual contrastive decoding's plausibility bound: a contrastive combination keeps only the tokens with
+    p >= β max p under the base path; 0: the paper's eq. 3"""
     use_trigger: bool = True
     """exit early with the proposal when the trigger's confidence reaches trigger.threshold"""
     aggregation: str = "decode"
@@ -460,6 +469,9 @@ def _validate_planner(planner: PlannerConfig) -> None:
     for name in ("num_paths", "beam_width", "horizon", "mcts_simulations"):
         if getattr(planner, name) < 1:
             raise ValueError(f"planner.{name}={getattr(planner, name)}; allowed: a positive integer")
+    if not planner.tie_margin >= 0 or not 0 <= planner.plausibility < 1:
+        raise ValueError(f"planner.tie_margin={planner.tie_margin}, planner.plausibility={planner.plausibility}; "
+                         "allowed: tie_margin >= 0, 0 <= plausibility < 1")
     if not 1 <= planner.n_base <= planner.num_paths:
         raise ValueError(f"planner.n_base={planner.n_base}; allowed: 1 to planner.num_paths={planner.num_paths}")
     if planner.aggregation not in AGGREGATIONS:
@@ -532,7 +544,7 @@ def _validate_data(config: Config) -> None:
     for name in ("n_train_tasks", "n_configs", "n_perception_tasks", "n_rollout_tasks", "n_rollout_configs", "horizon", "shard_size"):
         if getattr(data, name) < 1:
             raise ValueError(f"data.{name}={getattr(data, name)}; allowed: >= 1")
-    for name in ("branch_rate", "p_learner", "describe_rate"):
+    for name in ("branch_rate", "p_learner", "describe_rate", "plan_noise_rate"):
         if not 0.0 <= getattr(data, name) <= 1.0:
             raise ValueError(f"data.{name}={getattr(data, name)}; allowed: 0 <= {name} <= 1")
     for name in ("demo_failure_rate", "demo_noise_rate", "demo_retry_rate", "branch_failure_rate"):

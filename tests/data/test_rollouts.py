@@ -6,11 +6,13 @@ import pytest
 
 from vgmr.data import ImageDataset, collect_rollouts, read_dataset
 from vgmr.env import AssemblyEnv, Expert, State, Task, all_actions
+from vgmr.env.rules import next_state
 from vgmr.seeds import load_seeds
 
 SEEDS = load_seeds("train")[:2]
-H = 5
-ARGS = dict(seeds=SEEDS, n_configs=2, image_size=32, shard_size=1, horizon=H, failure_rate=0.1, max_steps=30)
+H, K = 5, 3
+ARGS = dict(seeds=SEEDS, n_configs=2, image_size=32, shard_size=1, horizon=H, failure_rate=0.1, max_steps=30,
+            num_paths=K)
 
 
 class HashPolicy:
@@ -20,13 +22,14 @@ class HashPolicy:
     def __init__(self, fail_after: int | None = None):
         self.calls, self.fail_after = 0, fail_after
 
-    def act(self, obs, history):
+    def candidates(self, obs, history, k):
         self.calls += 1
         if self.fail_after is not None and self.calls > self.fail_after:
             raise KeyboardInterrupt("simulated interruption")
         assert obs["image"].shape == obs["goal_image"].shape == (32, 32, 3)
         actions = all_actions(obs["colors"])
-        return actions[zlib.crc32(obs["image"].tobytes() + bytes(len(history))) % len(actions)], {}
+        first = zlib.crc32(obs["image"].tobytes() + bytes(len(history))) % len(actions)
+        return [actions[(first + i) % len(actions)] for i in range(k)]
 
 
 @pytest.fixture(scope="module")
@@ -52,30 +55,42 @@ def test_propose_rows_mix_learner_and_expert_actions(rollouts):
     assert propose.groupby(["task_seed", "config"]).step.max().max() < 30  # max_steps cuts episodes
 
 
-def test_reflect_rows_relabel_delta_d_from_the_stored_states(rollouts):
+def test_reflect_rows_are_k_search_plans_per_step_with_their_true_delta_d(rollouts):
     out, _ = rollouts
     propose, reflect = _frames(out, "propose"), _frames(out, "reflect")
-    assert len(reflect) == len(propose)
-    assert (reflect.delta_d < 0).any() and (reflect.delta_d > 0).any()
+    assert len(reflect) == K * len(propose)
+    assert (reflect.delta_d <= 0).any() and (reflect.delta_d == H).any()
+    steps = propose.set_index(["task_seed", "config", "step"])
     for _, row in reflect.iterrows():
-        expert = Expert(Task.from_json(row.task))
+        task = Task.from_json(row.task)
+        expert, all_of_task = Expert(task), all_actions(task.colors)
         now, future = State.from_dict(json.loads(row.state)), State.from_dict(json.loads(row.future_state))
-        assert row.delta_d == expert.distance(now) - expert.distance(future)
-    for key, episode in propose.groupby(["task_seed", "config"]):
-        executed, length = list(episode.action), len(episode)
-        plans = reflect[(reflect.task_seed == key[0]) & (reflect.config == key[1])].sort_values("step")
-        for t, plan in enumerate(plans.plan):
-            assert list(plan) == executed[t:t + H] and len(plan) == min(H, length - t)  # cut at the end
+        plan = list(row.plan)
+        assert len(plan) == H and row.delta_d == expert.distance(now) - expert.distance(future)
+        state = now
+        for action in plan:  # the plan reaches future_state by the rules
+            state = next_state(task, state, action)
+        assert state == future
+        learner = steps.loc[(row.task_seed, row.config, row.step)].learner_action
+        assert plan[0] == all_of_task[(all_of_task.index(learner) + row.path) % len(all_of_task)]
+        optimal = expert.distance(next_state(task, now, plan[0])) == expert.distance(now) - 1
+        assert row.answer == (plan[0] if optimal else row.expert_action)
+    assert (reflect.answer != reflect.plan.map(lambda p: p[0])).any()
 
 
 def test_reflectvlm_rows_carry_the_rendered_future_image(rollouts):
     out, _ = rollouts
-    reflect, images = _frames(out, "reflect"), ImageDataset(out / "reflect_image", "reflect_image")
-    assert len(images) == len(reflect)
+    propose, images = _frames(out, "propose"), ImageDataset(out / "reflect_image", "reflect_image")
+    assert len(images) == len(propose)
+    for key, episode in propose.groupby(["task_seed", "config"]):
+        executed, length = list(episode.action), len(episode)
+        frame = _frames(out, "reflect_image")
+        plans = frame[(frame.task_seed == key[0]) & (frame.config == key[1])].sort_values("step")
+        for t, plan in enumerate(plans.plan):
+            assert list(plan) == executed[t:t + H] and len(plan) == min(H, length - t)  # cut at the end
     envs = {}
     for index in range(0, len(images), 7):
         row = images[index]
-        assert row["plan"] == list(reflect.plan[index]) and row["future_state"] == reflect.future_state[index]
         key = row["task_seed"], row["config"]  # the configuration moves the table places too
         if key not in envs:
             envs[key] = AssemblyEnv(Task.from_json(row["task"]), image_size=32)
@@ -88,10 +103,19 @@ def test_reflectvlm_rows_carry_the_rendered_future_image(rollouts):
 def test_critic_and_dynamics_rows_match_the_trajectory(rollouts):
     out, _ = rollouts
     critic, reflect, dynamics = _frames(out, "critic"), _frames(out, "reflect"), _frames(out, "dynamics")
-    assert set(critic.source) == {"rollouts"}
-    assert list(critic.delta_d) == list(reflect.delta_d) and list(critic.future_state) == list(reflect.future_state)
-    assert set(dynamics.source) == {"learner", "expert"} and len(dynamics) == len(reflect)
+    executed, searched = critic[critic.source == "rollouts"], critic[critic.source == "search"]
+    assert len(executed) + len(searched) == len(critic)
+    assert list(executed.future_state) == list(_frames(out, "reflect_image").future_state)
+    assert list(searched.delta_d) == list(reflect.delta_d) and list(searched.future_state) == list(reflect.future_state)
+    assert set(dynamics.source) == {"learner", "expert"} and len(dynamics) == len(executed)
     assert not dynamics.valid.all() and dynamics.failed.any()
+    rows = ImageDataset(out / "critic", "critic")
+    first = searched.index[0]
+    env = AssemblyEnv(Task.from_json(rows[first]["task"]), image_size=32)
+    for index in searched.index[searched.task == searched.task[first]][::5]:  # the plan's end state, rendered
+        row = rows[index]
+        np.testing.assert_array_equal(row["future_image"], env.render_state(State.from_dict(json.loads(row["future_state"]))))
+    env.close()
 
 
 def test_p_learner_zero_executes_the_expert_trajectory(tmp_path):
@@ -101,8 +125,9 @@ def test_p_learner_zero_executes_the_expert_trajectory(tmp_path):
     for _, episode in propose.groupby(["task_seed", "config"]):
         task = Task.from_json(episode.task.iloc[0])
         assert list(episode.action) == Expert(task).plan(State.initial(task))
-    reflect = _frames(tmp_path, "reflect")
-    assert (reflect.delta_d == reflect.plan.map(len)).all()  # expert plans gain one step per action
+    critic = _frames(tmp_path, "critic")
+    executed = critic[critic.source == "rollouts"]
+    assert (executed.delta_d == executed.plan.map(len)).all()  # expert plans gain one step per action
 
 
 def test_interrupted_rollouts_resume_to_the_same_data(rollouts, tmp_path):

@@ -45,7 +45,7 @@ COMMON = (
 
 _PLAN = Column("plan", pa.list_(pa.string()),
                "a_{t:t+H'-1}: the actions the trajectory executed from t (learner's or expert's), "
-               "H' = min(H, T - t), cut at the episode's end")
+               "H' = min(H, T - t), cut at the episode's end (critic rows of source search: a reflect row's plan)")
 _FUTURE_STATE = Column("future_state", _JSON, "s_{t+H'} as JSON")
 _DELTA_D = Column("delta_d", pa.int32(), "Δd^(H) = d(s_t) - d(s_{t+H'}), relabelled after the episode ended")
 
@@ -63,8 +63,17 @@ KINDS: dict[str, tuple[Column, ...]] = {
         Column("action", pa.string(), "a_t, the executed action: a^L_t with probability p, else a*_t"),
         Column("from_learner", pa.bool_(), "a_t is the learner's action (the p-coin came up learner)"),
     ),
-    # Algorithm 1, reflect samples ((I_g, I_t, Δd^(H), a_{t:t+H-1}), a*_t): ours.
-    "reflect": COMMON + (_PLAN, _FUTURE_STATE, _DELTA_D),
+    # Ours: reflect samples ((I_g, I_t, Δd_k, plan_k), answer), K per rollout step, shaped like
+    # the planner's search at inference (`vgmr.data.search_plans`).
+    "reflect": COMMON + (
+        Column("plan", pa.list_(pa.string()),
+               "plan_k: the policy's k-th proposal at s_t, then H - 1 expert actions, each replaced by a random "
+               "well-formed action with probability data.plan_noise_rate"),
+        Column("future_state", _JSON, "s_{t+H} after the plan by the rules (ε = 0), as JSON"),
+        Column("delta_d", pa.int32(), "Δd_k = d(s_t) - d(s_{t+H}) of the plan"),
+        Column("path", pa.int32(), "k: the rank of the plan's first action among the policy's proposals (0 = top)"),
+        Column("answer", pa.string(), "the training target: the plan's first action when it is optimal, else a*_t"),
+    ),
     # ReflectVLM's reflect samples from the same rollouts: the future image instead of Δd.
     "reflect_image": COMMON + (
         _PLAN, _FUTURE_STATE,
@@ -72,7 +81,8 @@ KINDS: dict[str, tuple[Column, ...]] = {
     ),
     # Critic (I_t, I_{t+H}, I_g) -> Δd, from post-training rollouts and expert demos.
     "critic": (
-        Column("source", pa.string(), "where the row comes from: demos or rollouts"),
+        Column("source", pa.string(),
+               "where the row comes from: demos or rollouts (the executed plan), or search (a plan of a reflect row)"),
         Column("task_seed", pa.int64(), COMMON[0].doc),
         Column("config", pa.int32(), COMMON[1].doc),
         Column("step", pa.int32(), COMMON[2].doc),

@@ -109,12 +109,12 @@ def future(traj: Trajectory, t: int, horizon: int) -> dict[str, Any]:
     }
 
 
-def reflect_rows(traj: Trajectory, history_len: int, horizon: int, with_image: bool) -> list[dict[str, Any]]:
-    """Ours (`with_image=False`: plan + Δd) or ReflectVLM's (plan + future image) reflect rows."""
+def reflect_image_rows(traj: Trajectory, history_len: int, horizon: int) -> list[dict[str, Any]]:
+    """ReflectVLM's reflect rows: the executed plan from every step t and its future image."""
     rows = []
     for t, row in enumerate(step_rows(traj, history_len)):
         ahead = future(traj, t, horizon)
-        del ahead["delta_d" if with_image else "future_image"]
+        del ahead["delta_d"]
         rows.append({**row, **ahead})
     return rows
 

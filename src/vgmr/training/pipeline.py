@@ -25,11 +25,12 @@ from pathlib import Path
 
 from torch.utils.data import ConcatDataset, Dataset
 
-from vgmr.agents import BCAgent
-from vgmr.config import Config, training_fields, with_inference_fields
+from vgmr.config import Config, training_fields
 from vgmr.data import DataError, check_params, collect_demos, collect_rollouts, load_manifest
+from vgmr.data.rollouts import PolicyCandidates
 from vgmr.models import Critic, Trigger, VLMPolicy
 from vgmr.models.dynamics import DiffusionDynamics
+from vgmr.models.store import CheckpointStore
 from vgmr.provenance import run_info, write_json_atomic
 from vgmr.seeds import load_seeds
 from vgmr.training import components
@@ -52,13 +53,15 @@ class Pipeline:
     def __init__(self, config: Config, results: str | Path = "results"):
         self.config = config
         self.root = Path(results) / config.scale
+        self.store = CheckpointStore(config, results)
 
     # ---------------------------------------------------------------- paths and inputs
     def data_dir(self, name: str) -> Path:
         return self.root / "data" / name
 
     def checkpoint(self, name: str) -> Path:
-        return self.root / "checkpoints" / name
+        """Where stage `name` trains (`self.store` finds the finished model, trained or shipped)."""
+        return self.store.trained_dir(name)
 
     def _data_fingerprint(self, name: str) -> str:
         stage = self.data_dir(name)
@@ -70,38 +73,26 @@ class Pipeline:
         return fingerprint(manifest["params"], manifest["rows"])
 
     def model_fingerprint(self, name: str) -> str:
-        done = self.checkpoint(name) / "done.json"
-        if not done.exists():
-            raise FileNotFoundError(f"{done} is missing: the {name} stage has not finished; run `vgmr train {name}`")
-        return json.loads(done.read_text())["fingerprint"]
+        return self.store.fingerprint(name)
 
     def load_policy(self, name: str) -> VLMPolicy:
-        """A trained policy: "pretrain", "posttrain" or "reflectvlm" (its stage must have finished)."""
-        self.model_fingerprint(name)
-        return VLMPolicy.from_pretrained(self.checkpoint(name) / "best", config=self.config.vlm)
+        """A finished policy: "pretrain", "posttrain" or "reflectvlm"."""
+        return self.store.load_policy(name)
 
     def load_vision(self) -> PerceptionObjective:
         """The pre-trained vision tower with its perception head (the vision stage must have finished)."""
-        self.model_fingerprint("vision")
         objective = PerceptionObjective(VLMPolicy(self.config.vlm, seed=self.config.seed))
-        objective.load_pretrained(self.checkpoint("vision") / "best")
+        objective.load_pretrained(self.store.stage_dir("vision") / "best")
         return objective
 
     def load_critic(self) -> Critic:
-        self.model_fingerprint("critic")
-        return Critic.from_pretrained(self.checkpoint("critic") / "best")
+        return self.store.load_critic()
 
     def load_trigger(self) -> Trigger:
-        """The trained trigger, exiting at this configuration's threshold."""
-        self.model_fingerprint("trigger")
-        trigger = Trigger.from_pretrained(self.checkpoint("trigger") / "best")
-        trigger.config = with_inference_fields(trigger.config, self.config.trigger)
-        return trigger
+        return self.store.load_trigger()
 
     def load_dynamics(self) -> DiffusionDynamics:
-        """The trained dynamics, sampling with this configuration's steps, guidance and dtype."""
-        self.model_fingerprint("dynamics")
-        return DiffusionDynamics.from_pretrained(self.checkpoint("dynamics") / "best").sample_with(self.config.dynamics)
+        return self.store.load_dynamics()
 
     def run(self, stage: str) -> None:
         if stage not in STAGES:
@@ -210,10 +201,11 @@ class Pipeline:
         cfg, data, env = self.config, self.config.data, self.config.env
         policy_id = self.model_fingerprint("pretrain")
         seeds = load_seeds("train")[: data.n_rollout_tasks]
-        collect_rollouts(BCAgent(self.load_policy("pretrain")), seeds, data.n_rollout_configs, self.data_dir("rollouts"),
-                         p_learner=data.p_learner, horizon=data.horizon, level=env.level, image_size=env.image_size,
-                         history_len=data.history_len, max_steps=env.max_steps, shard_size=data.shard_size,
-                         seed=cfg.seed, policy_id=policy_id)
+        collect_rollouts(PolicyCandidates(self.load_policy("pretrain")), seeds, data.n_rollout_configs,
+                         self.data_dir("rollouts"), p_learner=data.p_learner, horizon=data.horizon, level=env.level,
+                         image_size=env.image_size, history_len=data.history_len, max_steps=env.max_steps,
+                         shard_size=data.shard_size, seed=cfg.seed, policy_id=policy_id,
+                         num_paths=cfg.planner.num_paths, plan_noise_rate=data.plan_noise_rate)
 
     def _post_train(self, name: str, reflect_kind: str) -> None:
         """One round of post-training from the pre-trained weights on D ∪ D_1 (eq. 1), D subsampled

@@ -2,7 +2,8 @@
 
 Pre-training uses the expert demonstrations (propose examples). Post-training uses
 D ∪ D_1: the demonstrations plus the rollouts' propose rows and their reflect rows
-(ours: plan + Δd; ReflectVLM: plan + future image), each asking for a*_t.
+(ours: K search plans + Δd each, answered with the plan's first action when it is optimal,
+else a*_t; ReflectVLM: the executed plan + future image, answered with a*_t).
 Both may add describe examples (`SceneExamples`) on a share of the demonstration rows;
 post-training may replay a seeded share of D (`seeded_share`).
 """
@@ -27,7 +28,7 @@ from vgmr.training.loop import FitResult, fit
 KIND_COLUMNS = {
     "demos": ("task", "goal_image", "image", "history", "expert_action"),
     "propose": ("task", "goal_image", "image", "history", "expert_action"),
-    "reflect": ("task", "goal_image", "image", "history", "expert_action", "plan", "delta_d"),
+    "reflect": ("task", "goal_image", "image", "history", "answer", "plan", "delta_d"),
     "reflect_image": ("task", "goal_image", "image", "history", "expert_action", "plan", "future_image"),
 }
 
@@ -55,7 +56,7 @@ class PolicyExamples(Dataset):
             colors=task_colors(row["task"]), plan=row.get("plan"), delta_d=row.get("delta_d"),
             future_image=row.get("future_image"),
         )
-        return context, row["expert_action"]
+        return context, row["answer" if self.kind == "reflect" else "expert_action"]
 
 
 class SceneExamples(Dataset):
