@@ -85,6 +85,22 @@ def test_ties_ranked_by_index():
     np.testing.assert_allclose(out.numpy(), (HAND["comp01"] + HAND["comp02"]) / 2, atol=1e-12)
 
 
+def test_tie_margin_keeps_the_more_probable_path_among_near_ties():
+    # path 2 leads path 0 by 0.4 < margin 0.5: both are tied at the top, path 0 (more probable) is the base
+    out = aggregate(F, torch.tensor([2.6, 0.0, 3.0]), 1, 1.0, 1.0, 1.0, 0.0, tie_margin=0.5)
+    np.testing.assert_allclose(out.numpy(), (HAND["contr01"] + HAND["comp02"]) / 2, atol=1e-12)
+    # without the margin path 2 is the base, as in the paper
+    out = aggregate(F, torch.tensor([2.6, 0.0, 3.0]), 1, 1.0, 1.0, 1.0, 0.0)
+    np.testing.assert_allclose(out.numpy(), (HAND["contr21"] + HAND["comp02"]) / 2, atol=1e-12)  # x2 x0 = x0 x2
+
+
+def test_plausibility_bound_masks_tokens_the_base_path_finds_implausible():
+    # base 0 (p0 = [.1, .2, .3, .4]), reference 1 contrastive; β = 0.6 keeps tokens with p0 >= 0.24
+    out = aggregate(F[:2], torch.tensor([3.0, 0.0]), 1, 10.0, 1.0, 1.0, 0.0, plausibility=0.6)
+    expected = np.array([0, 0, 54, 192]) / 246  # contr01 on tokens 2 and 3 only
+    np.testing.assert_allclose(out.numpy(), expected, atol=1e-12)
+
+
 @pytest.mark.parametrize("n_base", [0, 4, -1, 1.5])
 def test_n_base_out_of_range(n_base):
     with pytest.raises(ValueError, match=r"1\.\.3"):

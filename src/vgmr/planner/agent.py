@@ -85,7 +85,11 @@ class ValueGuidedAgent:
         return self._finish(action, info, obs)
 
     def advantages(self, obs: dict[str, Any], paths: list[ImaginedPath]) -> np.ndarray:
-        """Δd of each path: the critic's estimate, or d(s_t) - d(s_{t+H}) from the simulator."""
+        """Δd of each path: the critic's estimate, or d(s_t) - d(s_{t+H}) from the simulator.
+
+        The critic's estimate is clipped to [-H, H], the range of true H-step advantages (an
+        action moves the distance by one step at most), so that the feedback the policy reads
+        stays within what it was trained on."""
         if self.config.value == "oracle":
             expert = Expert(obs["task"])
             start = expert.distance(obs["state"])
@@ -93,8 +97,9 @@ class ValueGuidedAgent:
         k = len(paths)
         with torch.no_grad():
             estimate = self.critic(np.stack([obs["image"]] * k), np.stack([p.images[-1] for p in paths]),
-                                   np.stack([obs["goal_image"]] * k))  # (K,)
-        return estimate.double().cpu().numpy()
+                                   np.stack([obs["goal_image"]] * k), [p.actions for p in paths])  # (K,)
+        horizon = self.config.horizon
+        return estimate.double().clamp(-horizon, horizon).cpu().numpy()
 
     def _decide(self, reflect: list[Context], advantages: np.ndarray) -> str:
         if self.config.aggregation == "decode":
@@ -116,7 +121,8 @@ class ValueGuidedAgent:
         colors = reflect[0].colors
         settings = dict(
             advantages=torch.as_tensor(advantages), n_base=min(cfg.n_base, len(reflect)), sigma=cfg.sigma,
-            alpha1=cfg.alpha1, alpha2=cfg.alpha2, gamma=cfg.gamma,
+            alpha1=cfg.alpha1, alpha2=cfg.alpha2, gamma=cfg.gamma, tie_margin=cfg.tie_margin,
+            plausibility=cfg.plausibility,
             max_new_tokens=max(len(policy.answer_ids(a)) for a in all_actions(colors)),
             allowed_tokens_fn=lambda ids: policy.allowed_next_tokens(colors, ids.tolist()),
         )

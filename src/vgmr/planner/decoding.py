@@ -41,6 +41,8 @@ def aggregate(
     alpha1: float,
     alpha2: float,
     gamma: float,
+    tie_margin: float = 0.0,
+    plausibility: float = 0.0,
 ) -> torch.Tensor:
     r"""Aggregate the next-token scores of K reflect contexts into one distribution.
 
@@ -56,11 +58,19 @@ def aggregate(
         alpha1: α1, weight of the reference in complementary decoding.
         alpha2: α2, weight of the reference in contrastive decoding.
         gamma: γ, Jensen-Shannon divergence threshold (natural log, so JSD <= ln 2).
+        tie_margin: paths whose Δd is within this margin of the best count as tied with it and
+            rank by probability (lower index) before the rest; 0 is the paper's ranking. A
+            learned critic's estimates never tie exactly, so without a margin its noise decides
+            between paths it cannot tell apart.
+        plausibility: β of the adaptive plausibility constraint of visual contrastive decoding
+            (Leng et al. 2024): a contrastive combination keeps only tokens with
+            p^k >= β max p^k, so that subtracting f^m cannot promote tokens the base path finds
+            implausible; 0 is the paper's eq. 3.
 
     Returns:
         (V,) probabilities, non-negative, summing to 1; zero on masked tokens.
 
-    Paths are ranked by Δd, descending, ties broken by lower index. S_base is the
+    Paths are ranked by Δd, descending, ties broken by lower index (see `split_paths`). S_base is the
     top N; each other path l is promising (S_ref^p) if Δd_l >= σ, else suboptimal
     (S_ref^n). With p^k = softmax(f^k), for k in S_base:
 
@@ -78,7 +88,7 @@ def aggregate(
     """
     f = _checked_logits(logits)  # (K, V) float64
     adv = _checked_advantages(advantages, f.shape[0])  # (K,) float64
-    base, refs = split_paths(adv, n_base)
+    base, refs = split_paths(adv, n_base, tie_margin)
     masked = torch.isneginf(f[0])  # (V,) shared by all rows
     p = torch.softmax(f, dim=-1)  # (K, V)
     if not refs:
@@ -86,22 +96,31 @@ def aggregate(
     total = torch.zeros_like(f[0])  # (V,)
     for k in base:
         pairs = []
+        implausible = p[k] < plausibility * p[k].max()  # (V,) all False at β = 0
         for l in refs:
             if adv[l] >= sigma or js_divergence(p[k], p[l]) < gamma:
-                z = f[k] + alpha1 * f[l]  # (V,) complementary
+                z = (f[k] + alpha1 * f[l]).masked_fill(masked, -math.inf)  # (V,) complementary
             else:
-                z = (1 + alpha2) * f[k] - alpha2 * f[l]  # (V,) contrastive
-            pairs.append(torch.softmax(z.masked_fill(masked, -math.inf), dim=-1))
+                z = ((1 + alpha2) * f[k] - alpha2 * f[l]).masked_fill(masked | implausible, -math.inf)  # (V,) contrastive
+            pairs.append(torch.softmax(z, dim=-1))
         total += torch.stack(pairs).mean(dim=0)  # (V,)
     return (total / len(base)).to(logits.dtype)  # (V,)
 
 
-def split_paths(advantages: torch.Tensor, n_base: int) -> tuple[list[int], list[int]]:
-    """Rank paths by Δd (descending, ties by index): (base = top n_base, references = rest)."""
+def split_paths(advantages: torch.Tensor, n_base: int, tie_margin: float = 0.0) -> tuple[list[int], list[int]]:
+    """Rank paths by Δd (descending, ties by index): (base = top n_base, references = rest).
+
+    Paths within `tie_margin` of the best Δd are tied with it: they come first, by index
+    (the search orders paths by probability, most probable first)."""
     k_paths = advantages.shape[0]
     if isinstance(n_base, bool) or not isinstance(n_base, numbers.Integral) or not 1 <= n_base <= k_paths:
         raise ValueError(f"n_base must be an integer in 1..K = 1..{k_paths}, got {n_base!r}")
-    order = sorted(range(k_paths), key=lambda k: (-advantages[k].item(), k))
+    if not tie_margin >= 0:
+        raise ValueError(f"tie_margin must be >= 0, got {tie_margin!r}")
+    best = advantages.max().item()
+    tied = [k for k in range(k_paths) if advantages[k].item() >= best - tie_margin]
+    rest = sorted((k for k in range(k_paths) if k not in tied), key=lambda k: (-advantages[k].item(), k))
+    order = tied + rest
     return order[:n_base], order[n_base:]
 
 
@@ -152,13 +171,15 @@ class AggregatedLogitsProcessor(LogitsProcessor):
     module docstring for the order `generate` uses).
     """
 
-    def __init__(self, advantages, n_base: int, sigma: float, alpha1: float, alpha2: float, gamma: float):
+    def __init__(self, advantages, n_base: int, sigma: float, alpha1: float, alpha2: float, gamma: float,
+                 tie_margin: float = 0.0, plausibility: float = 0.0):
         adv = torch.as_tensor(advantages, dtype=torch.float64)
         if adv.ndim not in (1, 2):
             raise ValueError(f"advantages must be (K,) or (B, K), got shape {tuple(adv.shape)}")
         self.advantages = adv.reshape(-1, adv.shape[-1])  # (B, K)
-        split_paths(self.advantages[0], n_base)  # fail at construction, not mid-generate
+        split_paths(self.advantages[0], n_base, tie_margin)  # fail at construction, not mid-generate
         self.n_base, self.sigma, self.alpha1, self.alpha2, self.gamma = n_base, sigma, alpha1, alpha2, gamma
+        self.tie_margin, self.plausibility = tie_margin, plausibility
 
     def __call__(self, input_ids: torch.LongTensor, scores: torch.Tensor) -> torch.Tensor:
         n_groups, k_paths = self.advantages.shape
@@ -168,7 +189,8 @@ class AggregatedLogitsProcessor(LogitsProcessor):
         out = torch.empty_like(groups)  # (B, K, V)
         for b in range(n_groups):
             probs = aggregate(
-                groups[b], self.advantages[b], self.n_base, self.sigma, self.alpha1, self.alpha2, self.gamma
+                groups[b], self.advantages[b], self.n_base, self.sigma, self.alpha1, self.alpha2, self.gamma,
+                self.tie_margin, self.plausibility,
             )  # (V,)
             out[b] = torch.log(probs)  # (V,) broadcast to the K rows
         return out.view_as(scores)  # (B * K, V)
@@ -187,6 +209,8 @@ def decode_aggregated(
     gamma: float,
     max_new_tokens: int,
     allowed_tokens_fn: AllowedTokensFn | None = None,
+    tie_margin: float = 0.0,
+    plausibility: float = 0.0,
     **model_kwargs,
 ) -> tuple[torch.LongTensor, torch.Tensor]:
     """Greedy aggregated decoding of K left-padded contexts with one `model.generate` call.
@@ -194,7 +218,8 @@ def decode_aggregated(
     Args:
         model: any HF generative model (causal LM, `LlavaForConditionalGeneration`).
         input_ids, attention_mask: (K, P) left-padded contexts, one per path.
-        advantages: (K,) Δd per path; n_base, sigma, alpha1, alpha2, gamma as in `aggregate`.
+        advantages: (K,) Δd per path; n_base, sigma, alpha1, alpha2, gamma, tie_margin and
+            plausibility as in `aggregate`.
         max_new_tokens: most tokens to generate (fewer if the model's EOS is chosen).
         allowed_tokens_fn: optional constraint, the generated tokens so far (t,) -> allowed
             next token ids; it becomes generate's `prefix_allowed_tokens_fn`, whose mask
@@ -209,7 +234,7 @@ def decode_aggregated(
     prefix_fn = None
     if allowed_tokens_fn is not None:
         prefix_fn = lambda _batch_id, ids: list(allowed_tokens_fn(ids[prompt_len:]))  # noqa: E731
-    processor = AggregatedLogitsProcessor(advantages, n_base, sigma, alpha1, alpha2, gamma)
+    processor = AggregatedLogitsProcessor(advantages, n_base, sigma, alpha1, alpha2, gamma, tie_margin, plausibility)
     out = model.generate(
         input_ids=input_ids,
         attention_mask=attention_mask,
@@ -250,6 +275,8 @@ def decode_aggregated_sequential(
     max_new_tokens: int,
     allowed_tokens_fn: AllowedTokensFn | None = None,
     context_kwargs: Sequence[dict] | None = None,
+    tie_margin: float = 0.0,
+    plausibility: float = 0.0,
 ) -> tuple[torch.LongTensor, torch.Tensor, torch.Tensor]:
     """Reference for `decode_aggregated`: K separate full forward passes per step.
 
@@ -270,7 +297,7 @@ def decode_aggregated_sequential(
             for c, kw in zip(contexts, context_kwargs, strict=True)
         ]
         f = _constrain(torch.stack(rows).float(), allowed_tokens_fn, generated)  # (K, V), float32 as in generate
-        probs = aggregate(f, advantages, n_base, sigma, alpha1, alpha2, gamma)  # (V,)
+        probs = aggregate(f, advantages, n_base, sigma, alpha1, alpha2, gamma, tie_margin, plausibility)  # (V,)
         all_probs.append(probs)
         generated = torch.cat([generated, probs.argmax()[None]])  # (t + 1,)
     probs = torch.stack(all_probs)  # (T, V)
@@ -292,6 +319,8 @@ def decode_aggregated_unbatched(
     eos_token_id: int,
     allowed_tokens_fn: AllowedTokensFn | None = None,
     context_kwargs: Sequence[dict] | None = None,
+    tie_margin: float = 0.0,
+    plausibility: float = 0.0,
 ) -> torch.LongTensor:
     """`decode_aggregated` one context at a time, each with its own KV cache.
 
@@ -308,7 +337,7 @@ def decode_aggregated_unbatched(
     generated = contexts[0].new_empty(0)  # (t,)
     for _ in range(max_new_tokens):
         f = _constrain(torch.stack(logits).float(), allowed_tokens_fn, generated)  # (K, V)
-        token = aggregate(f, advantages, n_base, sigma, alpha1, alpha2, gamma).argmax()  # ()
+        token = aggregate(f, advantages, n_base, sigma, alpha1, alpha2, gamma, tie_margin, plausibility).argmax()  # ()
         generated = torch.cat([generated, token[None]])  # (t + 1,)
         if token.item() == eos_token_id:
             break
