@@ -169,7 +169,7 @@ def validate(args: argparse.Namespace) -> int:
 
     try:
         metrics, out = write_validation(Pipeline(_load_config(args), args.results), load_seeds(args.task_seeds),
-                                        args.limit)
+                                        args.limit, args.reflection_states)
     except FileNotFoundError as error:
         raise SystemExit(f"vgmr validate: {error}") from None
     print(json.dumps(metrics, indent=2))
@@ -234,6 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task-seeds", default="seeds/heldout.txt",
                    help="held-out train-distribution task seeds for the policies' proposal accuracy")
     p.add_argument("--limit", type=int, default=256, help="validation rows per model at most")
+    p.add_argument("--reflection-states", type=int, default=100,
+                   help="held-out expert states per reflection diagnostic (oracle/critic x sim/diffusion) at most")
     _common(p)
     p.set_defaults(run=validate)
     p = commands.add_parser("summary", help="summarise results/<scale>/episodes/*.csv into summary.csv; print it "

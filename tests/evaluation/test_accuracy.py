@@ -42,6 +42,10 @@ def test_reflection_accuracy_separates_search_from_decoding():
     assert sum(result[f"n_{k}"] for k in ("held", "pick", "unblock")) == len(Expert(task).plan(State.initial(task)))
     assert all(0 <= result[f"{name}_all"] <= 1 for name in ("proposal", "reflected", "best_path", "in_paths"))
     assert result["best_path_all"] <= result["in_paths_all"]
+    # the oracle's value is the truth: it orders every pair of paths right
+    assert result["n_pairs"] == 0 or result["ranking_accuracy"] == 1
+    assert result["reflected_optimal"] - result["proposal_optimal"] == pytest.approx(result["fixed"] - result["broke"])
+    assert reflection_accuracy(agent, [0], 1, level="medium", image_size=cfg.env.image_size, max_states=3)["n"] == 3
     triggered = dataclasses.replace(planner, use_trigger=True)
     with pytest.raises(ValueError, match="use_trigger=False"):
         reflection_accuracy(ValueGuidedAgent(agent.policy, agent.dynamics, triggered, trigger=object()), [0], 1)
@@ -69,3 +73,28 @@ def test_describe_accuracy_scores_each_field_of_the_description():
     cfg = load_config("smoke")
     untrained = describe_accuracy(VLMPolicy(cfg.vlm), [0], 1, level="medium", image_size=cfg.env.image_size)
     assert untrained["n"] == n and all(0 <= untrained[name] <= 1 for name in SCENE_FIELDS)
+
+
+def test_ranked_pairs_count_only_pairs_whose_truth_differs():
+    from vgmr.evaluation.accuracy import ranked_pairs
+
+    # truth 3, 1, 1: pairs (0, 1) and (0, 2); the estimates order (0, 1) right, tie (0, 2) wrong
+    assert ranked_pairs([2.5, 0.3, 2.5], [3, 1, 1]) == {"pairs": 2, "right": 1}
+    assert ranked_pairs([0.0, 0.0], [2, 2]) == {}
+
+
+def test_feedback_sensitivity_reports_each_feedback_value():
+    import dataclasses
+
+    from vgmr.evaluation.accuracy import feedback_sensitivity
+    from vgmr.models.dynamics import SimDynamics
+    from vgmr.planner.agent import ValueGuidedAgent
+
+    cfg = load_config("smoke")
+    planner = dataclasses.replace(cfg.planner, value="oracle", use_trigger=False)
+    agent = ValueGuidedAgent(VLMPolicy(cfg.vlm), SimDynamics(image_size=cfg.env.image_size), planner)
+    result = feedback_sensitivity(agent, [0], 1, level="medium", image_size=cfg.env.image_size, max_states=2)
+    h = cfg.planner.horizon
+    assert set(result) == {f"repeat_at_{v:+d}" for v in (h, 0, -h)} | {"n_plans"}
+    assert result["n_plans"] == 2 * cfg.planner.num_paths
+    assert all(0 <= result[f"repeat_at_{v:+d}"] <= 1 for v in (h, 0, -h))

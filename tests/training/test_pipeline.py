@@ -116,18 +116,22 @@ def test_the_validate_command_writes_every_model_s_metrics(trained, tmp_path):
     seeds = tmp_path / "seeds.txt"
     seeds.write_text("1900\n")
     assert main(["validate", "--scale", "smoke", "--results", str(trained.root.parent), "--task-seeds", str(seeds),
-                 "--limit", "8"]) == 0
+                 "--limit", "8", "--reflection-states", "8"]) == 0
     report = json.loads((trained.root / "validation.json").read_text())
     metrics = report["metrics"]
-    assert report["git_revision"] and set(metrics) == {"pretrain", "posttrain", "reflectvlm", "reflection_oracle",
-                                                      "describe_pretrain", "describe_posttrain", "vision",
-                                                      "critic", "trigger", "dynamics"}
+    reflections = {f"reflection_{value}_{dynamics}" for value in ("oracle", "critic") for dynamics in ("sim", "diffusion")}
+    assert report["git_revision"] and set(metrics) == {"pretrain", "posttrain", "reflectvlm", *reflections,
+                                                      "feedback_sensitivity", "describe_pretrain", "describe_posttrain",
+                                                      "vision", "critic", "trigger", "dynamics"}
     assert all(0 <= value <= 1 for value in metrics["vision"].values() if value == value)  # nan: no blockers
     assert metrics["describe_pretrain"]["n"] == metrics["pretrain"]["n_held"] + metrics["pretrain"]["n_pick"] + \
         metrics["pretrain"]["n_unblock"]
     assert 0 <= metrics["pretrain"]["all"] <= 1 and metrics["critic"]["mae"] >= 0
-    reflection = metrics["reflection_oracle"]
-    assert 0 <= reflection["reflected_all"] <= 1 and reflection["best_path_all"] <= reflection["in_paths_all"]
+    for name in reflections:
+        reflection = metrics[name]
+        assert 0 <= reflection["reflected_all"] <= 1 and reflection["best_path_all"] <= reflection["in_paths_all"]
+        assert reflection["n"] == 8  # --limit states
+    assert metrics["reflection_oracle_sim"]["n_pairs"] == 0 or metrics["reflection_oracle_sim"]["ranking_accuracy"] == 1
     assert 0 <= metrics["trigger"]["precision"] <= 1 and 0 <= metrics["trigger"]["recall"] <= 1
     dynamics = metrics["dynamics"]
     assert dynamics["n_futures"] == 8 and 0 < dynamics["psnr_next"] < 100

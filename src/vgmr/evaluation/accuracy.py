@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from vgmr.env import AssemblyEnv, Expert, State, generate_task
+from vgmr.env.rules import next_state
 from vgmr.evaluation.harness import one_step_advantage
 from vgmr.models import Context, VLMPolicy, describe_scene
 from vgmr.models.prompts import SCENE_FIELDS, scene_fields
@@ -89,20 +90,25 @@ def proposal_accuracy(policy: VLMPolicy, seeds: Iterable[int], n_configs: int, l
 
 
 def reflection_accuracy(agent: ValueGuidedAgent, seeds: Iterable[int], n_configs: int, level: str = "hard",
-                        image_size: int = 96) -> dict[str, float]:
+                        image_size: int = 96, max_states: int | None = None) -> dict[str, float]:
     """What reflection makes of its search, on the expert's states, reflecting on every step.
 
     Per decision kind (and "all"), the share of states where the expert's action is
     `proposal_*` the agent's proposal, `reflected_*` its final action, `best_path_*` the
     first action of the path with the highest Δd, and `in_paths_*` the first action of
     any path. With the oracle value, best_path is what reflection could reach by reading
-    the feedback right. Build `agent` with use_trigger=False.
+    the feedback right. Over all states: `proposal_optimal` and `reflected_optimal` (one
+    step closer to the goal, as the expert's action is), `broke` (an optimal proposal
+    replaced by a non-optimal action) and `fixed` (the reverse), and `ranking_accuracy`:
+    over the pairs of paths whose true Δd differ, the share that the agent's value orders
+    as the truth does (the critic reads the futures the agent's dynamics imagined).
+    At most `max_states` states (all when None). Build `agent` with use_trigger=False.
     """
     if agent.config.use_trigger:
         raise ValueError("reflection_accuracy needs an agent with use_trigger=False (it measures every step)")
     counts = {name: Counter() for name in ("proposal", "reflected", "best_path", "in_paths")}
-    total = Counter()
-    for step in expert_steps(seeds, n_configs, level, image_size):
+    total, changes, pairs = Counter(), Counter(), Counter()
+    for step in islice(expert_steps(seeds, n_configs, level, image_size), max_states):
         _, info = agent.act(step.obs, step.history)
         firsts = [plan[0] for plan in info["plans"]]
         best = firsts[int(np.argmax(info["advantages"]))]  # ties: the earlier (more probable) path
@@ -110,8 +116,57 @@ def reflection_accuracy(agent: ValueGuidedAgent, seeds: Iterable[int], n_configs
                             ("best_path", best == step.action), ("in_paths", step.action in firsts)):
             counts[name][step.kind] += right
         total[step.kind] += 1
+        task, state = step.obs["task"], step.obs["state"]
+        expert = Expert(task)
+        was, now = (one_step_advantage(task, expert, state, info[key]) == 1 for key in ("proposed", "final"))
+        changes.update({"proposal_optimal": was, "reflected_optimal": now, "broke": was and not now,
+                        "fixed": now and not was})
+        pairs.update(ranked_pairs(info["advantages"], [true_advantage(expert, state, plan) for plan in info["plans"]]))
+    n = sum(total.values())
     result = {f"{name}_{kind}": share for name, right in counts.items() for kind, share in _shares(right, total).items()}
+    result.update({name: changes[name] / max(n, 1) for name in ("proposal_optimal", "reflected_optimal", "broke", "fixed")})
+    result.update(ranking_accuracy=pairs["right"] / pairs["pairs"] if pairs["pairs"] else float("nan"),
+                  n_pairs=pairs["pairs"], n=n)
     return {**result, **{f"n_{kind}": total[kind] for kind in KINDS}}
+
+
+def true_advantage(expert: Expert, state: State, plan: list[str]) -> int:
+    """Δd of `plan` from `state` by the rules at ε = 0."""
+    end = state
+    for action in plan:
+        end = next_state(expert.task, end, action)
+    return expert.distance(state) - expert.distance(end)
+
+
+def ranked_pairs(estimates: list[float], truth: list[int]) -> Counter:
+    """Over the pairs of paths whose true Δd differ: how many ("pairs"), and how many the
+    estimates order the same way ("right"; an estimated tie counts as wrong)."""
+    counts = Counter()
+    for i in range(len(truth)):
+        for j in range(i + 1, len(truth)):
+            if truth[i] != truth[j]:
+                counts["pairs"] += 1
+                counts["right"] += (estimates[i] - estimates[j]) * (truth[i] - truth[j]) > 0
+    return counts
+
+
+def feedback_sensitivity(agent: ValueGuidedAgent, seeds: Iterable[int], n_configs: int, level: str = "hard",
+                         image_size: int = 96, max_states: int | None = None) -> dict[str, float]:
+    """Does the reflect prompt read its feedback? For the agent's K plans at each expert state,
+    the share of answers that equal the plan's first action when the feedback says Δd = +H,
+    0 and -H ("repeat_at_<value>"). A prompt that ignores its feedback repeats the plan alike
+    at every value; one that reads it repeats at +H and departs at -H."""
+    horizon, repeats, n = agent.config.horizon, Counter(), 0
+    for step in islice(expert_steps(seeds, n_configs, level, image_size), max_states):
+        _, info = agent.act(step.obs, step.history)
+        base = Context(step.obs["goal_image"], step.obs["image"], step.history, step.obs["colors"])
+        for value in (horizon, 0, -horizon):
+            contexts = [Context(base.goal_image, base.image, base.history, base.colors, plan=plan, delta_d=value)
+                        for plan in info["plans"]]
+            answers = [p.actions[0] for p in agent.policy.propose(contexts, width=1)]
+            repeats[value] += sum(answer == plan[0] for answer, plan in zip(answers, info["plans"]))
+        n += len(info["plans"])
+    return {**{f"repeat_at_{value:+d}": repeats[value] / max(n, 1) for value in (horizon, 0, -horizon)}, "n_plans": n}
 
 
 def describe_accuracy(policy: VLMPolicy, seeds: Iterable[int], n_configs: int, level: str = "hard",
