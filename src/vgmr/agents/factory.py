@@ -14,6 +14,7 @@
 | ours_majority         | posttrain  | ours, the K answers merged by majority vote                |
 | ours_w1               | posttrain  | ours with beam width W = 1                                 |
 | ours_always_reflect   | posttrain  | ours with the trigger off                                  |
+| ours_oracle_always_reflect | posttrain | true Δd, trigger off: the framework's ceiling         |
 | ours_proposal_only    | posttrain  | the post-trained proposal alone (Fig. 2b's comparison)     |
 """
 
@@ -39,6 +40,7 @@ OURS = {
     "ours_majority": {"aggregation": "majority"},
     "ours_w1": {"beam_width": 1},
     "ours_always_reflect": {"use_trigger": False},
+    "ours_oracle_always_reflect": {"value": "oracle", "use_trigger": False},
 }
 METHODS = ("random", "zero_shot", "mcts", "bc", "reflectvlm", *OURS, "ours_proposal_only")
 DYNAMICS = ("sim", "diffusion")
@@ -105,6 +107,8 @@ def agent_record(method: str, dynamics: str, pipeline: Pipeline, seed: int = 0) 
     config sections it reads and the fingerprints of the checkpoints it loads (which hash
     their training config and data). Episodes with equal records are comparable."""
     config = pipeline.config.to_dict()
+    if method in OURS:  # the planner settings this method runs with, not the base ones
+        config["planner"] = dataclasses.asdict(dataclasses.replace(pipeline.config.planner, **OURS[method]))
     models = models_used(method, dynamics, pipeline)
     sections = {"env", *(MODEL_SECTIONS[name] for name in models)}
     if method not in ("random", "zero_shot", "bc", "ours_proposal_only"):
