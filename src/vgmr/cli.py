@@ -121,13 +121,27 @@ def train(args: argparse.Namespace) -> int:
     return _run_stages(_load_config(args), args.results, stages)
 
 
+def ship(args: argparse.Namespace) -> int:
+    """Copy finished trained models into checkpoints/<scale>/, the models a fresh clone runs from."""
+    from vgmr.models.store import CheckpointStore
+    from vgmr.training.pipeline import MODEL_STAGES
+
+    store = CheckpointStore(_load_config(args), args.results)
+    for stage in MODEL_STAGES if args.stage == "all" else [args.stage]:
+        try:
+            print(f"shipped {stage} to {store.ship(stage)}")
+        except FileNotFoundError as error:
+            raise SystemExit(f"vgmr ship: {error}") from None
+    return 0
+
+
 def evaluate(args: argparse.Namespace) -> int:
     """Run one method on the listed task seeds; rows go to --out (finished episodes are skipped)."""
     from functools import partial
 
     from accelerate import PartialState
 
-    from vgmr.agents.factory import agent_record, build_agent
+    from vgmr.agents.catalogue import agent_record, build_agent
     from vgmr.evaluation.harness import evaluate as run_evaluation
     from vgmr.evaluation.harness import merge_parts
     from vgmr.seeds import load_seeds
@@ -145,7 +159,7 @@ def evaluate(args: argparse.Namespace) -> int:
         if shared and state.is_main_process:
             merge_parts(out)  # what an interrupted run left
         state.wait_for_everyone()
-        agent = (args.method, args.dynamics, pipeline)
+        agent = (args.method, args.dynamics, pipeline.store)
         run_evaluation(partial(build_agent, *agent, seed=config.seed), args.method, args.dynamics,
                        load_seeds(args.task_seeds), args.configs, out, config.env,
                        shard=(state.process_index, state.num_processes), processes=args.processes,
@@ -191,6 +205,8 @@ def summary(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from vgmr.agents.catalogue import METHODS
+
     parser = argparse.ArgumentParser(prog="vgmr", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
     p = commands.add_parser("play", help="roll the expert out on one task and save frames + GIF")
@@ -219,9 +235,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("stage", help="demos, vision, pretrain, rollouts, posttrain, reflectvlm, critic, trigger, dynamics or all")
     _common(p)
     p.set_defaults(run=train)
+    p = commands.add_parser("ship", help="copy finished trained models into checkpoints/<scale>/ (what a clone runs from)")
+    p.add_argument("stage", help="vision, pretrain, posttrain, reflectvlm, critic, trigger, dynamics or all")
+    _common(p)
+    p.set_defaults(run=ship)
     p = commands.add_parser("eval", help="evaluate a method on task seeds; one CSV row per episode (resumes)")
-    p.add_argument("--method", required=True, help="random, zero_shot, mcts, bc, reflectvlm, ours, ours_oracle, "
-                   "ours_single_path, ours_best_of_n, ours_majority, ours_w1, ours_always_reflect")
+    p.add_argument("--method", required=True, choices=list(METHODS), metavar="METHOD",
+                   help="; ".join(f"{spec.name}: {spec.summary}" for spec in METHODS.values()))
     p.add_argument("--dynamics", default="none", help="sim or diffusion, for methods that imagine")
     p.add_argument("--task-seeds", default="eval", help="seed file (or train / eval for seeds/<name>.txt)")
     p.add_argument("--configs", type=int, default=1, help="initial configurations 0..N-1 per task (paper: 5)")

@@ -32,7 +32,7 @@ def test_reflection_accuracy_separates_search_from_decoding():
 
     from vgmr.evaluation.accuracy import reflection_accuracy
     from vgmr.models.dynamics import SimDynamics
-    from vgmr.planner.agent import ValueGuidedAgent
+    from vgmr.agents.value_guided import ValueGuidedAgent
 
     cfg = load_config("smoke")
     planner = dataclasses.replace(cfg.planner, value="oracle", use_trigger=False)
@@ -88,7 +88,7 @@ def test_feedback_sensitivity_reports_each_feedback_value():
 
     from vgmr.evaluation.accuracy import feedback_sensitivity
     from vgmr.models.dynamics import SimDynamics
-    from vgmr.planner.agent import ValueGuidedAgent
+    from vgmr.agents.value_guided import ValueGuidedAgent
 
     cfg = load_config("smoke")
     planner = dataclasses.replace(cfg.planner, value="oracle", use_trigger=False)

@@ -79,25 +79,32 @@ def test_the_eval_command_runs_a_method_on_the_trained_checkpoints(trained, tmp_
     rows = list(csv.DictReader(out.open()))
     assert [(r["method"], r["dynamics"], int(r["steps"])) for r in rows] == [("ours", "sim", 3)] * 2
     assert sorted(int(r["task_seed"]) for r in rows) == [1000003, 1000007]  # one a process, merged
-    with pytest.raises(SystemExit, match="needs --dynamics"):
+    with pytest.raises(SystemExit, match="imagines futures: --dynamics must be one of sim, diffusion"):
         main([*args, "--method", "reflectvlm"])
 
 
 def test_an_agent_s_record_names_the_checkpoints_it_loads_and_the_settings_it_reads(trained, monkeypatch):
-    from vgmr.agents.factory import METHODS, agent_record, build_agent
+    from vgmr.agents.catalogue import METHODS, agent_record, build_agent, dynamics_kinds
+    from vgmr.models.store import CheckpointStore
 
     loaded = []
-    fingerprint = Pipeline.model_fingerprint
-    monkeypatch.setattr(Pipeline, "model_fingerprint", lambda self, name: loaded.append(name) or fingerprint(self, name))
-    for method in (m for m in METHODS if m != "zero_shot"):  # zero_shot needs an endpoint and loads nothing
+    stage_dir = CheckpointStore.stage_dir
+    monkeypatch.setattr(CheckpointStore, "stage_dir", lambda self, name: loaded.append(name) or stage_dir(self, name))
+    monkeypatch.setenv("VGMR_ZERO_SHOT_URL", "http://127.0.0.1:9")  # built, never called
+    monkeypatch.setenv("VGMR_ZERO_SHOT_MODEL", "any")
+    for method in METHODS:  # every entry builds at smoke
+        dynamics = dynamics_kinds(method)[-1]
         loaded.clear()
-        build_agent(method, "diffusion", trained)
-        assert sorted(agent_record(method, "diffusion", trained)["models"]) == sorted(set(loaded)), method
+        build_agent(method, dynamics, trained.store)
+        assert sorted(agent_record(method, dynamics, trained.store)["models"]) == sorted(set(loaded)), method
 
     retuned = Pipeline(load_config("smoke", trigger__threshold=0.9), results=trained.root.parent)
-    assert agent_record("ours", "sim", retuned)["config"]["trigger"]["threshold"] == 0.9
-    assert agent_record("ours", "sim", retuned) != agent_record("ours", "sim", trained)
-    assert agent_record("bc", "none", retuned) == agent_record("bc", "none", trained)
+    assert agent_record("ours", "sim", retuned.store)["config"]["trigger"]["threshold"] == 0.9
+    assert agent_record("ours", "sim", retuned.store) != agent_record("ours", "sim", trained.store)
+    assert agent_record("bc", "none", retuned.store) == agent_record("bc", "none", trained.store)
+    # the record holds the planner the method runs with
+    assert agent_record("ours_always_reflect", "sim", trained.store)["config"]["planner"]["use_trigger"] is False
+    assert agent_record("ours", "sim", trained.store)["config"]["planner"]["use_trigger"] is True
 
 
 def test_trigger_data_is_a_stored_dataset_with_one_row_per_proposal(trained):

@@ -19,7 +19,7 @@ import numpy as np
 from vgmr.env import AssemblyEnv, Expert, State, Task
 from vgmr.env.rules import is_success
 from vgmr.models import Context, VLMPolicy
-from vgmr.planner.agent import timed
+from vgmr.agents.timing import timed
 from vgmr.env.rules import next_state
 
 

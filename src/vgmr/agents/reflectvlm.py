@@ -13,7 +13,7 @@ from typing import Any
 
 from vgmr.models import Context, VLMPolicy
 from vgmr.models.dynamics import Dynamics, SimDynamics
-from vgmr.planner.agent import timed
+from vgmr.agents.timing import timed
 from vgmr.planner.search import imagine_paths
 
 

@@ -22,7 +22,7 @@ from vgmr.env.rules import next_state
 from vgmr.evaluation.harness import one_step_advantage
 from vgmr.models import Context, VLMPolicy, describe_scene
 from vgmr.models.prompts import SCENE_FIELDS, scene_fields
-from vgmr.planner.agent import ValueGuidedAgent
+from vgmr.agents.value_guided import ValueGuidedAgent
 
 KINDS = ("held", "pick", "unblock")
 

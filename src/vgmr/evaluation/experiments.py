@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from vgmr.agents.factory import DYNAMICS, METHODS, USES_DYNAMICS, agent_record, build_agent
+from vgmr.agents.catalogue import DYNAMICS, METHODS, agent_record, build_agent, dynamics_kinds
 from vgmr.evaluation.harness import COLUMNS, evaluate, has_no_episodes
 from vgmr.evaluation.summary import SUMMARY_COLUMNS, summarize
 from vgmr.provenance import run_info, write_json_atomic
@@ -54,7 +54,7 @@ def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequ
 
     paths = []
     for method, dynamics in runs:
-        dynamics = dynamics if method in USES_DYNAMICS else "none"
+        dynamics = dynamics if METHODS[method].imagines else "none"
         out = episodes_path(pipeline, method, dynamics)
         if not run_missing:
             if out.exists():
@@ -63,7 +63,7 @@ def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequ
                 print(f"skipped {method}/{dynamics}: no episodes in {out} yet")
             continue
         try:
-            agent = (method, dynamics, pipeline)
+            agent = (method, dynamics, pipeline.store)
             evaluate(partial(build_agent, *agent, seed=pipeline.config.seed), method, dynamics, seeds, n_configs, out,
                      pipeline.config.env, processes=processes,
                      make_record=partial(agent_record, *agent, seed=pipeline.config.seed))

@@ -11,7 +11,7 @@ The CSV is appended episode by episode, so an interrupted run loses at most the
 episode in flight; finished episodes are skipped on restart.
 
 Beside it, `<out>.run.json` keeps per method × dynamics the record of what its episodes
-depend on (config sections, checkpoint fingerprints: `agents.factory.agent_record`) with
+depend on (config sections, checkpoint fingerprints: `agents.catalogue.agent_record`) with
 the git revision; a run that would append episodes of a different record stops instead,
 so that one file never mixes two configurations.
 """

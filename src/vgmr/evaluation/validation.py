@@ -133,7 +133,7 @@ def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 
     from vgmr.evaluation.accuracy import (describe_accuracy, feedback_sensitivity, proposal_accuracy,
                                           reflection_accuracy, vision_accuracy)
     from vgmr.models.dynamics import SimDynamics
-    from vgmr.planner.agent import ValueGuidedAgent
+    from vgmr.agents.value_guided import ValueGuidedAgent
     from vgmr.training import components
 
     cfg = pipeline.config

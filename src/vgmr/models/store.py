@@ -11,6 +11,7 @@ the store, so a fresh clone runs every figure from the shipped models without tr
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +59,22 @@ class CheckpointStore:
 
     def fingerprint(self, stage: str) -> str:
         return self.record(stage)["fingerprint"]
+
+    def ship(self, stage: str) -> Path:
+        """Copy the trained model of `stage` (its `best/`, `done.json` and `metrics.csv`) to the
+        shipped folder, replacing what was shipped there; the training state stays behind."""
+        source, target = self.trained_dir(stage), self.shipped_root / stage
+        if not (source / DONE).is_file():
+            raise FileNotFoundError(f"{source / DONE} is missing: the {stage} stage has not finished training here")
+        staging = target.with_name(f".{stage}.shipping")
+        shutil.rmtree(staging, ignore_errors=True)
+        shutil.copytree(source / "best", staging / "best")
+        for name in ("metrics.csv", DONE):  # done.json last: a torn copy is never a finished one
+            if (source / name).is_file():
+                shutil.copy2(source / name, staging / name)
+        shutil.rmtree(target, ignore_errors=True)
+        staging.rename(target)
+        return target
 
     def load_policy(self, stage: str) -> VLMPolicy:
         """A trained policy: "pretrain", "posttrain" or "reflectvlm"."""

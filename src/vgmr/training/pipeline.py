@@ -39,6 +39,8 @@ from vgmr.training.policy import SceneExamples, examples, seeded_share, train_po
 from vgmr.training.vision import PerceptionObjective, train_vision
 
 STAGES = ("demos", "vision", "pretrain", "rollouts", "posttrain", "reflectvlm", "critic", "trigger", "dynamics")
+MODEL_STAGES = ("vision", "pretrain", "posttrain", "reflectvlm", "critic", "trigger", "dynamics")
+"""the stages that train a model (the others collect data)"""
 
 
 def fingerprint(*parts) -> str:
@@ -109,7 +111,7 @@ class Pipeline:
             if manifest.exists():
                 data = json.loads(manifest.read_text())
                 record[f"data/{name}"] = {k: data.get(k) for k in ("rows", "seconds_this_call", "git_revision")}
-        for name in ("vision", "pretrain", "posttrain", "reflectvlm", "critic", "trigger", "dynamics"):
+        for name in MODEL_STAGES:
             done = self.checkpoint(name) / "done.json"
             if done.exists():
                 info = json.loads(done.read_text())

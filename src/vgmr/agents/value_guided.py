@@ -12,9 +12,7 @@ simulator dynamics and the oracle value, never by the VLM, the critic or the tri
 
 from __future__ import annotations
 
-import time
 from collections import Counter
-from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -23,30 +21,23 @@ import torch
 from vgmr.config import PlannerConfig
 from vgmr.env import ActionParseError, Expert, all_actions, parse_action
 from vgmr.models import Context, Critic, Trigger, VLMPolicy
+from vgmr.agents.timing import timed
 from vgmr.models.dynamics import Dynamics, SimDynamics
 from vgmr.planner.decoding import decode_aggregated, decode_aggregated_unbatched
 from vgmr.planner.search import ImaginedPath, imagine_paths
-
-
-@contextmanager
-def timed(seconds: dict[str, float], stage: str):
-    """Add the wall time of the block to `seconds[stage]`."""
-    start = time.perf_counter()
-    yield
-    seconds[stage] = seconds.get(stage, 0.0) + time.perf_counter() - start
 
 
 class ValueGuidedAgent:
     """`act(obs, history) -> (action, info)`; info records every stage and its wall time."""
 
     def __init__(self, policy: VLMPolicy, dynamics: Dynamics, config: PlannerConfig,
-                 critic: Critic | None = None, trigger: Trigger | None = None, trigger_threshold: float = 0.5):
+                 critic: Critic | None = None, trigger: Trigger | None = None):
         if config.value == "critic" and critic is None:
             raise ValueError("planner.value='critic' needs a trained critic (or use value='oracle')")
         if config.use_trigger and trigger is None:
             raise ValueError("planner.use_trigger needs a trained trigger (or set use_trigger=False)")
         self.policy, self.dynamics, self.config = policy, dynamics, config
-        self.critic, self.trigger, self.trigger_threshold = critic, trigger, trigger_threshold
+        self.critic, self.trigger = critic, trigger
         self.needs_state = config.value == "oracle" or isinstance(dynamics, SimDynamics)
 
     def act(self, obs: dict[str, Any], history: list[str]) -> tuple[str, dict[str, Any]]:
@@ -62,7 +53,7 @@ class ValueGuidedAgent:
                 hidden = self.policy.hidden_state([context], [proposed])  # (1, D)
                 confidence = float(self.trigger.predict(hidden.to(self.trigger.device))[0])
             info["confidence"] = confidence
-            if confidence >= self.trigger_threshold:
+            if confidence >= self.trigger.config.threshold:
                 return self._finish(proposed, info, obs)
         task, state = (obs.get("task"), obs.get("state")) if self.needs_state else (None, None)
         if self.needs_state and (task is None or state is None):
