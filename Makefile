@@ -30,14 +30,14 @@ test: $(STAMP)
 # `make reproduce` at smoke: a tiny trained pipeline, then every notebook with tiny evaluations,
 # under results/smoke/ (figures too), so that CI runs the very path `make reproduce` takes.
 smoke: $(STAMP)
-	OMP_NUM_THREADS=1 $(BIN)/python -m vgmr.reproduce --scale smoke
+	OMP_NUM_THREADS=1 $(BIN)/vgmr reproduce --scale smoke
 
-# Re-plot every figure of SCALE from the episodes already run (evaluates nothing; make reproduce does).
+# Every figure of SCALE from the trained (else the shipped) models: evaluates only the episodes missing.
 figures: $(STAMP)
-	$(BIN)/python -m vgmr.notebooks --scale $(SCALE) --figures-only --no-eval
+	$(BIN)/vgmr figures --scale $(SCALE)
 
 bench: $(STAMP)
-	$(BIN)/python -m vgmr.bench
+	$(BIN)/vgmr bench
 
 # Every training stage of SCALE (default: default), each skipped when up to date.
 train: $(STAMP)
@@ -51,4 +51,4 @@ clean-venv:
 
 # Data, training, evaluation and every figure of SCALE, each stage skipped when up to date (resumable).
 reproduce: $(STAMP)
-	$(BIN)/python -m vgmr.reproduce --scale $(SCALE)
+	$(BIN)/vgmr reproduce --scale $(SCALE)

@@ -1,15 +1,17 @@
-"""`python -m vgmr.bench`: run every benchmark and print its figures (`make bench`)."""
+"""`vgmr bench [SUITE ...]`: run the benchmarks and print their figures (`make bench`)."""
 
 from __future__ import annotations
 
 import importlib
-import sys
 
 SUITES = ("env", "models", "planner", "training")
 
 
-def main(argv: list[str] | None = None) -> int:
-    suites = (argv if argv is not None else sys.argv[1:]) or SUITES
+def run_suites(suites: list[str] | tuple[str, ...] = SUITES) -> None:
+    """Run each benchmark suite (all of `SUITES` by default) and print its figures as they come."""
+    unknown = sorted(set(suites) - set(SUITES))
+    if unknown:
+        raise ValueError(f"unknown benchmark suite {', '.join(unknown)}; allowed: {', '.join(SUITES)}")
     for suite in suites:
         try:
             module = importlib.import_module(f"vgmr.benchmarks.{suite}")
@@ -20,8 +22,3 @@ def main(argv: list[str] | None = None) -> int:
             continue
         for name, value, unit in module.run():
             print(f"[{suite}] {name}: {value:.3g} {unit}", flush=True)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

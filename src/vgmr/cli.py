@@ -121,6 +121,46 @@ def train(args: argparse.Namespace) -> int:
     return _run_stages(_load_config(args), args.results, stages)
 
 
+def reproduce(args: argparse.Namespace) -> int:
+    """Data, training, evaluation and every figure of --scale, each step skipped when up to date."""
+    from vgmr.reproduce import reproduce as run_everything
+
+    run_everything(args.scale, args.results)
+    return 0
+
+
+def figures(args: argparse.Namespace) -> int:
+    """Every figure notebook: evaluates the episodes it misses (from the trained or shipped models), then plots."""
+    from vgmr import notebooks
+
+    notebooks.run(list(notebooks.FIGURES), args.scale, args.results, run_missing=not args.no_eval)
+    return 0
+
+
+def notebook(args: argparse.Namespace) -> int:
+    """One notebook, with parameters changed by `-p key value`; the executed copy goes to results/<scale>/notebooks/."""
+    from vgmr import notebooks
+
+    try:
+        parameters = notebooks.typed_parameters(args.name, args.parameter)
+        (executed,) = notebooks.run([args.name], args.scale, args.results, parameters=parameters)
+    except (ValueError, FileNotFoundError) as error:
+        raise SystemExit(f"vgmr notebook: {error}") from None
+    print(f"executed notebook in {executed}")
+    return 0
+
+
+def bench(args: argparse.Namespace) -> int:
+    """The speed and memory benchmarks; each prints its figures."""
+    from vgmr.bench import SUITES, run_suites
+
+    try:
+        run_suites(args.suites or SUITES)
+    except ValueError as error:
+        raise SystemExit(f"vgmr bench: {error}") from None
+    return 0
+
+
 def ship(args: argparse.Namespace) -> int:
     """Copy finished trained models into checkpoints/<scale>/, the models a fresh clone runs from."""
     from vgmr.models.store import CheckpointStore
@@ -235,6 +275,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("stage", help="demos, vision, pretrain, rollouts, posttrain, reflectvlm, critic, trigger, dynamics or all")
     _common(p)
     p.set_defaults(run=train)
+    p = commands.add_parser("reproduce", help="data, training, evaluation and every figure (each step resumes)")
+    p.add_argument("--scale", default="default", help="configuration preset: smoke, default or paper")
+    p.add_argument("--results", default="results", help="results root (<results>/<scale>/...)")
+    p.set_defaults(run=reproduce)
+    p = commands.add_parser("figures", help="every figure notebook: evaluate what is missing, then plot")
+    p.add_argument("--scale", default="default", help="configuration preset: smoke, default or paper")
+    p.add_argument("--results", default="results", help="results root (<results>/<scale>/...)")
+    p.add_argument("--no-eval", action="store_true", help="evaluate nothing: plot the episodes already run")
+    p.set_defaults(run=figures)
+    p = commands.add_parser("notebook", help="run one notebook, e.g. vgmr notebook fig3_success_rates -p eval_tasks 20")
+    p.add_argument("name", help="pipeline, fig3_success_rates, fig4a_inference_time, fig4b_aggregation_ablation, "
+                   "fig4c_advantage_hist, fig2b_early_exit or explore_planner")
+    p.add_argument("-p", "--parameter", nargs=2, action="append", default=[], metavar=("KEY", "VALUE"),
+                   help="a parameter of the notebook's parameters cell, repeatable")
+    p.add_argument("--scale", default="default", help="configuration preset: smoke, default or paper")
+    p.add_argument("--results", default="results", help="results root (<results>/<scale>/...)")
+    p.set_defaults(run=notebook)
+    p = commands.add_parser("bench", help="speed and memory benchmarks (make bench)")
+    p.add_argument("suites", nargs="*", help="env, models, planner, training (default: all)")
+    p.set_defaults(run=bench)
     p = commands.add_parser("ship", help="copy finished trained models into checkpoints/<scale>/ (what a clone runs from)")
     p.add_argument("stage", help="vision, pretrain, posttrain, reflectvlm, critic, trigger, dynamics or all")
     _common(p)

@@ -1,4 +1,4 @@
-"""Execute the notebooks with papermill: `make smoke` (every notebook at smoke) and `make figures`.
+"""Execute the notebooks with papermill: `vgmr notebook NAME`, `vgmr figures` and `vgmr reproduce`.
 
 Executed copies go to `results/<scale>/notebooks/`; the committed notebooks stay clean.
 The figure notebooks evaluate the episodes they miss first (`make reproduce`), or with
@@ -11,8 +11,11 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 import papermill
+
+from vgmr.config import Config, load_config
 
 NOTEBOOKS = Path(__file__).resolve().parents[2] / "notebooks"
 PIPELINE = "pipeline"
@@ -23,21 +26,22 @@ SMOKE = {"eval_tasks": 2, "eval_configs": 1, "max_steps": 6, "mcts_tasks": 1, "h
 
 
 def run(names: list[str], scale: str, results: str = "results", figures: str | None = None,
-        run_missing: bool = True) -> list[Path]:
+        run_missing: bool = True, parameters: dict[str, Any] | None = None) -> list[Path]:
     """Execute `names` in order with scale / results / figures / run_missing (and smoke's small
-    sizes) as parameters."""
+    sizes) as parameters, then `parameters` (each must be one the notebook declares)."""
     figures = figures or (f"{results}/{scale}/figures" if scale == "smoke" else "figures")
     out_dir = Path(results) / scale / "notebooks"
     out_dir.mkdir(parents=True, exist_ok=True)
     executed = []
     for name in names:
-        source = NOTEBOOKS / f"{name}.ipynb"
-        if not source.exists():
-            raise FileNotFoundError(f"no notebook {source}; allowed: {PIPELINE}, {', '.join(FIGURES)}")
+        source = notebook_path(name)
         declared = _parameter_names(source)
+        unknown = sorted(set(parameters or {}) - declared)
+        if unknown:
+            raise ValueError(f"notebook {name} has no parameter {', '.join(unknown)}; allowed: {', '.join(sorted(declared))}")
         wanted = {"scale": scale, "results": results, "figures": figures, "run_missing": run_missing,
                   **(SMOKE if scale == "smoke" else {})}
-        params = {k: v for k, v in wanted.items() if k in declared}
+        params = {**{k: v for k, v in wanted.items() if k in declared}, **(parameters or {})}
         print(f"[notebooks] {name} {params}", flush=True)
         target = out_dir / f"{name}.ipynb"
         papermill.execute_notebook(str(source), str(target), parameters=params, kernel_name="python3",
@@ -46,27 +50,66 @@ def run(names: list[str], scale: str, results: str = "results", figures: str | N
     return executed
 
 
+BOOLEANS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
+
+
+def _typed(key: str, text: str, default: Any) -> Any:
+    import json
+
+    if isinstance(default, bool):
+        if text.lower() not in BOOLEANS:
+            raise ValueError(f"notebook parameter {key}={text!r}; allowed: true or false")
+        return BOOLEANS[text.lower()]
+    if default is None:  # no type to follow: a JSON literal, else the text
+        try:
+            return json.loads(text)
+        except json.JSONDecodeError:
+            return text
+    try:
+        return type(default)(text)
+    except ValueError:
+        raise ValueError(f"notebook parameter {key}={text!r}; allowed: a {type(default).__name__}") from None
+
+
+def notebook_path(name: str) -> Path:
+    source = NOTEBOOKS / f"{name}.ipynb"
+    if not source.is_file():
+        raise FileNotFoundError(f"no notebook {source}; allowed: {PIPELINE}, {', '.join(FIGURES)}")
+    return source
+
+
+def notebook_config(scale: str, **overrides: Any) -> Config:
+    """The configuration of `scale` with a notebook's `section__field` parameters applied; a
+    parameter left None keeps the preset's value, so notebooks never copy config defaults."""
+    return load_config(scale, **{key: value for key, value in overrides.items() if value is not None})
+
+
 def _parameter_names(path: Path) -> set[str]:
     """Names assigned in the notebook's `parameters` cell (papermill injects only known ones here)."""
+    return set(parameter_defaults(path))
+
+
+def parameter_defaults(path: Path) -> dict[str, Any]:
+    """{name: default} of the notebook's `parameters` cell, whose lines are `name = literal  # doc`."""
+    import ast
+
     import nbformat
 
     book = nbformat.read(path, as_version=4)
     cell = next(c for c in book.cells if "parameters" in c.metadata.get("tags", []))
-    return {line.split("=")[0].strip() for line in cell.source.splitlines() if "=" in line and not line.startswith("#")}
+    tree = ast.parse(cell.source)
+    return {node.targets[0].id: ast.literal_eval(node.value) for node in tree.body
+            if isinstance(node, ast.Assign) and isinstance(node.targets[0], ast.Name)}
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--scale", default="default")
-    parser.add_argument("--results", default="results")
-    parser.add_argument("--only", nargs="*", help="notebook names (default: the pipeline, then every figure)")
-    parser.add_argument("--figures-only", action="store_true", help="skip the pipeline notebook")
-    parser.add_argument("--no-eval", action="store_true", help="evaluate nothing: plot the episodes already run")
-    args = parser.parse_args(argv)
-    names = args.only or ([] if args.figures_only else [PIPELINE]) + list(FIGURES)
-    run(names, args.scale, args.results, run_missing=not args.no_eval)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+def typed_parameters(name: str, pairs: list[tuple[str, str]]) -> dict[str, Any]:
+    """Command-line `-p key value` pairs of notebook `name`, each converted to the type of its
+    default (a None default takes JSON, else text); a value that does not fit names the
+    parameter, the value and the type."""
+    defaults = parameter_defaults(notebook_path(name))
+    out = {}
+    for key, text in pairs:
+        if key not in defaults:
+            raise ValueError(f"notebook {name} has no parameter {key!r}; allowed: {', '.join(defaults)}")
+        out[key] = _typed(key, text, defaults[key])
+    return out

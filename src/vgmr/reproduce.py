@@ -1,4 +1,4 @@
-"""`make reproduce`: data -> training -> evaluation -> figures, each stage skipped when up to date.
+"""`vgmr reproduce`: data -> training -> evaluation -> figures, each stage skipped when up to date.
 
 The training stages run first; then the notebooks run in order (the pipeline notebook
 records every model's validation metrics; each figure notebook evaluates its methods,
@@ -12,7 +12,6 @@ keeps the times of every call, and `total_seconds` adds them up per step.
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from contextlib import contextmanager
@@ -48,22 +47,14 @@ class StepTimes:
         write_json_atomic(self.path, {**self.record, "total_seconds": totals})
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--scale", default="default")
-    parser.add_argument("--results", default="results")
-    args = parser.parse_args(argv)
-    pipeline = Pipeline(load_config(args.scale), args.results)
-    times = StepTimes(pipeline.root / "reproduce.json", args.scale)
+def reproduce(scale: str, results: str = "results") -> None:
+    """Every training stage of `scale`, then the pipeline notebook and every figure notebook."""
+    pipeline = Pipeline(load_config(scale), results)
+    times = StepTimes(pipeline.root / "reproduce.json", scale)
     for stage in STAGES:
         with times.measure(stage):
             pipeline.run(stage)
     pipeline.write_record()
     for name in (notebooks.PIPELINE, *notebooks.FIGURES):
         with times.measure(f"notebook {name}"):
-            notebooks.run([name], args.scale, args.results)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+            notebooks.run([name], scale, results)

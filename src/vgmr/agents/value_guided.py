@@ -13,6 +13,7 @@ simulator dynamics and the oracle value, never by the VLM, the critic or the tri
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -20,11 +21,29 @@ import torch
 
 from vgmr.config import PlannerConfig
 from vgmr.env import ActionParseError, Expert, all_actions, parse_action
-from vgmr.models import Context, Critic, Trigger, VLMPolicy
+from vgmr.models import Context, Critic, Proposal, Trigger, VLMPolicy
 from vgmr.agents.timing import timed
 from vgmr.models.dynamics import Dynamics, SimDynamics
-from vgmr.planner.decoding import decode_aggregated, decode_aggregated_unbatched
+from vgmr.planner.decoding import aggregate, decode_aggregated, decode_aggregated_unbatched
 from vgmr.planner.search import ImaginedPath, imagine_paths
+
+
+@dataclass
+class StepExplanation:
+    """What one reflecting step saw and decided (`ValueGuidedAgent.explain`)."""
+
+    proposed: str
+    action: str
+    paths: list[ImaginedPath]
+    """the K imagined paths, with their imagined frames"""
+    advantages: np.ndarray
+    """(K,) Δd of each path, as the reflect prompts read it"""
+    tokens: list[str]
+    """the T tokens an answer may start with"""
+    path_probs: np.ndarray
+    """(K, T) the first answer token's distribution under each reflect context"""
+    aggregated: np.ndarray
+    """(T,) the same after aggregation"""
 
 
 class ValueGuidedAgent:
@@ -55,6 +74,34 @@ class ValueGuidedAgent:
             info["confidence"] = confidence
             if confidence >= self.trigger.config.threshold:
                 return self._finish(proposed, info, obs)
+        paths, advantages, reflect = self._search(obs, context, proposal, seconds)
+        with timed(seconds, "decode"):
+            action = self._decide(reflect, advantages)
+        info.update(reflected=True, plans=[p.actions for p in paths], advantages=[float(a) for a in advantages])
+        return self._finish(action, info, obs)
+
+    def explain(self, obs: dict[str, Any], history: list[str]) -> StepExplanation:
+        """One reflecting step (the trigger aside), with what led to its action: the imagined
+        paths and their Δd, and the first answer token's distribution under each reflect
+        context and after aggregation (eqs. 3-4)."""
+        context = Context(obs["goal_image"], obs["image"], list(history), list(obs["colors"]))
+        proposal = self.policy.propose([context], width=max(self.config.num_paths, self.config.beam_width))[0]
+        paths, advantages, reflect = self._search(obs, context, proposal, {})
+        action = self._finish(self._decide(reflect, advantages), {"proposed": proposal.actions[0]}, obs)[0]
+        cfg, allowed = self.config, self.policy.allowed_next_tokens(context.colors, [])
+        logits = self.policy.next_token_logits(reflect, [[] for _ in reflect])  # (K, V)
+        masked = torch.full_like(logits, -torch.inf)  # (K, V)
+        masked[:, allowed] = logits[:, allowed]
+        aggregated = aggregate(masked, torch.as_tensor(advantages), min(cfg.n_base, len(reflect)), cfg.sigma,
+                               cfg.alpha1, cfg.alpha2, cfg.gamma, cfg.tie_margin, cfg.plausibility)  # (V,)
+        return StepExplanation(
+            proposed=proposal.actions[0], action=action, paths=paths, advantages=advantages,
+            tokens=self.policy.tokenizer.convert_ids_to_tokens(allowed),
+            path_probs=torch.softmax(masked, dim=-1)[:, allowed].numpy(), aggregated=aggregated[allowed].numpy())
+
+    def _search(self, obs: dict[str, Any], context: Context, proposal: Proposal,
+                seconds: dict[str, float]) -> tuple[list[ImaginedPath], np.ndarray, list[Context]]:
+        """The K imagined paths from the proposal, their Δd, and the K reflect contexts."""
         task, state = (obs.get("task"), obs.get("state")) if self.needs_state else (None, None)
         if self.needs_state and (task is None or state is None):
             raise ValueError("simulator dynamics and the oracle value need obs['task'] and obs['state']")
@@ -70,10 +117,7 @@ class ValueGuidedAgent:
                     plan=path.actions, delta_d=float(adv))
             for path, adv in zip(paths, advantages)
         ]
-        with timed(seconds, "decode"):
-            action = self._decide(reflect, advantages)
-        info.update(reflected=True, plans=[p.actions for p in paths], advantages=[float(a) for a in advantages])
-        return self._finish(action, info, obs)
+        return paths, advantages, reflect
 
     def advantages(self, obs: dict[str, Any], paths: list[ImaginedPath]) -> np.ndarray:
         """Δd of each path: the critic's estimate, or d(s_t) - d(s_{t+H}) from the simulator.

@@ -101,3 +101,38 @@ def early_exit(episodes: pd.DataFrame, proposal_only: pd.DataFrame) -> tuple[dic
     axes[1].set_ylim(0, 100)
     stats = {"optimal_share_from_proposal": float(share), **{f"success_{k}": float(v) for k, v in rates.items()}}
     return stats, figure
+
+
+def observation_figure(goal_image: np.ndarray, image: np.ndarray) -> plt.Figure:
+    """The goal and the current image side by side."""
+    figure, axes = plt.subplots(1, 2, figsize=(5, 2.5))
+    for axis, (name, picture) in zip(axes, [("goal", goal_image), ("current", image)]):
+        axis.imshow(picture)
+        axis.set_title(name)
+        axis.axis("off")
+    return figure
+
+
+def imagined_paths_figure(explanation) -> plt.Figure:
+    """One row per imagined path (`StepExplanation.paths`): its frames under its actions, and its Δd."""
+    paths, horizon = explanation.paths, max(len(p.actions) for p in explanation.paths)
+    figure, axes = plt.subplots(len(paths), horizon, figsize=(1.6 * horizon, 1.7 * len(paths)), squeeze=False)
+    for row, (path, advantage) in enumerate(zip(paths, explanation.advantages)):
+        for col, axis in enumerate(axes[row]):
+            axis.axis("off")
+            if col < len(path.actions):
+                axis.imshow(path.images[col])
+                axis.set_title(path.actions[col], fontsize=6)
+        axes[row, 0].text(-0.1, 0.5, f"Δd={advantage:.2f}", transform=axes[row, 0].transAxes, ha="right", fontsize=7)
+    return figure
+
+
+def first_token_figure(explanation) -> plt.Figure:
+    """The first answer token's distribution under each reflect context and after aggregation."""
+    figure, axis = plt.subplots(figsize=(5, 2.5))
+    for k, (probs, advantage) in enumerate(zip(explanation.path_probs, explanation.advantages)):
+        axis.plot(explanation.tokens, probs, "o--", alpha=0.5, label=f"path {k} (Δd={advantage:.1f})")
+    axis.plot(explanation.tokens, explanation.aggregated, "k-o", label="aggregated")
+    axis.legend(fontsize=6)
+    axis.set_ylabel("p(first answer token)")
+    return figure
