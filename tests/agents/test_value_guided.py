@@ -68,6 +68,30 @@ def test_reflection_with_oracle_value_corrects_the_planted_proposal(setting):
     assert set(info["seconds"]) == {"propose", "imagine", "critic", "decode"}
 
 
+def test_explain_shows_the_step_that_act_takes(setting):
+    policy, env, obs = setting
+    agent = ValueGuidedAgent(policy, SimDynamics(env), ORACLE)
+    step = agent.explain(obs, [])
+    assert step.action == agent.act(obs, [])[0] == RIGHT and step.proposed == WRONG
+    assert [p.actions for p in step.paths] == [[WRONG], [RIGHT]] and list(step.advantages) == [-1.0, 1.0]
+    assert step.path_probs.shape == (2, len(step.tokens)) and step.aggregated.shape == (len(step.tokens),)
+    np.testing.assert_allclose(step.aggregated.sum(), 1.0, atol=1e-5)  # the allowed tokens hold all the mass
+    assert step.tokens[int(step.aggregated.argmax())] == policy.tokenizer.convert_ids_to_tokens(
+        policy.answer_ids(RIGHT))[0]
+
+
+def test_critic_estimates_are_clipped_to_the_horizon(setting):
+    policy, env, obs = setting
+
+    class Overconfident(torch.nn.Module):
+        def forward(self, images, futures, goals, plans):
+            return torch.tensor([9.0, -7.5])
+
+    config = PlannerConfig(**{**ORACLE.__dict__, "value": "critic"})
+    _, info = ValueGuidedAgent(policy, SimDynamics(env), config, critic=Overconfident()).act(obs, [])
+    assert info["advantages"] == [1.0, -1.0]  # H = 1
+
+
 @pytest.mark.parametrize("aggregation", ["best_of_n", "majority"])
 def test_post_hoc_aggregations_give_well_formed_actions(setting, aggregation):
     policy, env, obs = setting
