@@ -4,7 +4,9 @@
 applied over the defaults and then `overrides`, given as `section__field=value`
 (keyword-friendly) or as ``**{"section.field": value}``. Every field is documented
 where it is declared, cleanrl-style; an unknown scale, section or field is a
-`ValueError` that lists what is allowed.
+`ValueError` that lists what is allowed. Every value is converted to its field's type
+(`vgmr.typed`: "False" is false, "1.5" is no integer) and checked against its bound
+(`vgmr.config_checks`), the training sections included.
 
 This module imports nothing heavy, so that notebooks and the command line can
 resolve a configuration before torch loads.
@@ -17,7 +19,8 @@ import json
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-LEVELS = ("medium", "hard")
+from vgmr.config_checks import field_types, validate
+from vgmr.typed import typed
 
 
 @dataclass
@@ -376,20 +379,17 @@ def load_config(scale: str = "default", **overrides: Any) -> Config:
     return config
 
 
-def parse_override(item: str) -> tuple[str, Any]:
-    """`section__field=value` (or section.field=value), as `load_config` takes it; the value
-    as JSON when it parses (numbers, booleans, lists), else text.
+def parse_override(item: str) -> tuple[str, str]:
+    """`section__field=value` (or section.field=value), as `load_config` takes it; the value stays
+    text, which `load_config` converts to the field's type (so "False" is false and "1.5" no integer).
 
     >>> parse_override("vlm__patch_size=12")
-    ('vlm__patch_size', 12)
+    ('vlm__patch_size', '12')
     """
     key, sep, value = item.partition("=")
     if not sep:
         raise ValueError(f"--set {item!r}; allowed: section__field=value, e.g. data__n_train_tasks=20")
-    try:
-        return key, json.loads(value)
-    except json.JSONDecodeError:
-        return key, value
+    return key, value
 
 
 def config_from_dict(data: dict[str, Any]) -> Config:
@@ -406,7 +406,7 @@ def config_from_dict(data: dict[str, Any]) -> Config:
 
 
 def _set(config: Config, key: str, value: Any) -> None:
-    """Set `section.field` (or a top-level field) on `config`, naming what is allowed."""
+    """Set `section.field` (or a top-level field) on `config` as the field's type, naming what is allowed."""
     *section_path, name = key.split(".")
     if len(section_path) > 1:
         raise ValueError(f"config key {key!r} is nested too deeply; use section.field")
@@ -419,108 +419,11 @@ def _set(config: Config, key: str, value: Any) -> None:
     if name not in allowed or (not section_path and name in _sections()):
         where = f"section {section_path[0]!r}" if section_path else "the top level"
         raise ValueError(f"unknown config field {name!r} in {where}; allowed: {', '.join(allowed)}")
-    setattr(target, name, value)
+    setattr(target, name, typed(key, value, field_types(type(target))[name]))
 
 
 def _sections() -> list[str]:
     return [f.name for f in dataclasses.fields(Config) if f.name not in ("scale", "seed")]
-
-
-def validate(config: Config) -> None:
-    """Reject values no component could run with, naming the value and the allowed range."""
-    env = config.env
-    if env.level not in LEVELS:
-        raise ValueError(f"env.level={env.level!r}; allowed: {', '.join(LEVELS)}")
-    if not 16 <= env.image_size <= 128:
-        raise ValueError(f"env.image_size={env.image_size}; allowed: 16 to 128 pixels")
-    if not 0.0 <= env.failure_rate < 1.0:
-        raise ValueError(f"env.failure_rate={env.failure_rate}; allowed: 0 <= failure_rate < 1")
-    if env.max_steps < 1:
-        raise ValueError(f"env.max_steps={env.max_steps}; allowed: a positive number of steps")
-    _validate_models(config)
-    _validate_data(config)
-    _validate_planner(config.planner)
-    if config.planner.horizon != config.data.horizon:
-        # "3 steps closer" must mean the same to the policy in training and in planning
-        raise ValueError(f"planner.horizon={config.planner.horizon} but data.horizon={config.data.horizon}: the "
-                         "reflect prompt's Δd is an H-step advantage; allowed: equal horizons")
-    _validate_training(config)
-
-
-SCHEDULES = ("constant", "cosine")
-
-
-def _validate_training(config: Config) -> None:
-    for name in ("train_policy", "train_posttrain", "train_critic", "train_trigger", "train_dynamics"):
-        train: TrainConfig = getattr(config, name)
-        if train.schedule not in SCHEDULES:
-            raise ValueError(f"{name}.schedule={train.schedule!r}; allowed: {', '.join(SCHEDULES)}")
-        if train.batch_size < 1 or train.max_epochs < 1 or train.warmup_steps < 0 or train.lr <= 0:
-            raise ValueError(f"{name}: batch_size={train.batch_size}, max_epochs={train.max_epochs}, "
-                             f"warmup_steps={train.warmup_steps}, lr={train.lr}; allowed: batch_size >= 1, "
-                             "max_epochs >= 1, warmup_steps >= 0, lr > 0")
-
-
-AGGREGATIONS = ("decode", "best_of_n", "majority")
-VALUES = ("critic", "oracle")
-
-
-def _validate_planner(planner: PlannerConfig) -> None:
-    for name in ("num_paths", "beam_width", "horizon", "mcts_simulations"):
-        if getattr(planner, name) < 1:
-            raise ValueError(f"planner.{name}={getattr(planner, name)}; allowed: a positive integer")
-    if not planner.tie_margin >= 0 or not 0 <= planner.plausibility < 1:
-        raise ValueError(f"planner.tie_margin={planner.tie_margin}, planner.plausibility={planner.plausibility}; "
-                         "allowed: tie_margin >= 0, 0 <= plausibility < 1")
-    if not 1 <= planner.n_base <= planner.num_paths:
-        raise ValueError(f"planner.n_base={planner.n_base}; allowed: 1 to planner.num_paths={planner.num_paths}")
-    if planner.aggregation not in AGGREGATIONS:
-        raise ValueError(f"planner.aggregation={planner.aggregation!r}; allowed: {', '.join(AGGREGATIONS)}")
-    if planner.value not in VALUES:
-        raise ValueError(f"planner.value={planner.value!r}; allowed: {', '.join(VALUES)}")
-
-
-DTYPES = ("float32", "bfloat16", "float16")
-PREDICTION_TYPES = ("epsilon", "v_prediction", "sample")
-
-
-def _validate_models(config: Config) -> None:
-    """The model sections: sizes that fit together and with the env's images."""
-    vlm, critic, trigger, dynamics = config.vlm, config.critic, config.trigger, config.dynamics
-    size = config.env.image_size
-    for name, section in (("vlm", vlm), ("critic", critic), ("dynamics", dynamics)):
-        if section.image_size != size and not getattr(section, "pretrained_dir", ""):
-            raise ValueError(f"{name}.image_size={section.image_size}; allowed: env.image_size={size} (set both)")
-        if getattr(section, "dtype", "float32") not in DTYPES:
-            raise ValueError(f"{name}.dtype={section.dtype!r}; allowed: {', '.join(DTYPES)}")
-    if vlm.image_size % vlm.patch_size and not vlm.pretrained_dir:
-        raise ValueError(f"vlm.patch_size={vlm.patch_size}; allowed: a divisor of vlm.image_size={vlm.image_size}")
-    for part in ("vision", "text"):
-        width, heads = getattr(vlm, f"{part}_width"), getattr(vlm, f"{part}_heads")
-        if heads < 1 or width % heads:
-            raise ValueError(f"vlm.{part}_heads={heads}; allowed: a divisor of vlm.{part}_width={width}")
-    if "{prompt}" not in vlm.prompt_format:
-        raise ValueError(f"vlm.prompt_format={vlm.prompt_format!r}; allowed: a string containing {{prompt}}")
-    if vlm.num_candidates < 1 or vlm.history_len < 0:
-        raise ValueError(f"vlm.num_candidates={vlm.num_candidates}, vlm.history_len={vlm.history_len}; "
-                         "allowed: num_candidates >= 1, history_len >= 0")
-    if trigger.in_features != vlm.text_width and not vlm.pretrained_dir:
-        raise ValueError(f"trigger.in_features={trigger.in_features}; allowed: vlm.text_width={vlm.text_width}")
-    if trigger.positive_weight <= 0 or not 0 < trigger.threshold < 1:
-        raise ValueError(f"trigger.positive_weight={trigger.positive_weight}, trigger.threshold={trigger.threshold}; "
-                         "allowed: positive_weight > 0, 0 < threshold < 1")
-    if len(critic.depths) != len(critic.hidden_sizes):
-        raise ValueError(f"critic.depths={critic.depths} and critic.hidden_sizes={critic.hidden_sizes}: "
-                         "allowed: one width per stage")
-    if dynamics.image_size % 2 ** (len(dynamics.block_out_channels) - 1):
-        raise ValueError(f"dynamics.image_size={dynamics.image_size}; allowed: divisible by "
-                         f"2^(levels-1)={2 ** (len(dynamics.block_out_channels) - 1)}")
-    if dynamics.prediction_type not in PREDICTION_TYPES:
-        raise ValueError(f"dynamics.prediction_type={dynamics.prediction_type!r}; allowed: {', '.join(PREDICTION_TYPES)}")
-    if not 0 <= dynamics.cond_dropout < 1 or dynamics.guidance_scale < 1 or dynamics.num_inference_steps < 1:
-        raise ValueError(f"dynamics.cond_dropout={dynamics.cond_dropout}, guidance_scale={dynamics.guidance_scale}, "
-                         f"num_inference_steps={dynamics.num_inference_steps}; allowed: 0 <= cond_dropout < 1, "
-                         "guidance_scale >= 1, num_inference_steps >= 1")
 
 
 def training_fields(section: Any) -> dict[str, Any]:
@@ -536,26 +439,3 @@ def with_inference_fields(stored: Any, run: Any) -> Any:
     """A trained model's `stored` config with the `INFERENCE_FIELDS` of the `run`'s config:
     the weights keep the settings they were trained with, use follows the run."""
     return dataclasses.replace(stored, **{name: getattr(run, name) for name in type(stored).INFERENCE_FIELDS})
-
-
-def _validate_data(config: Config) -> None:
-    """The data section: counts, probabilities, and a history long enough for the prompts."""
-    data = config.data
-    for name in ("n_train_tasks", "n_configs", "n_perception_tasks", "n_rollout_tasks", "n_rollout_configs", "horizon", "shard_size"):
-        if getattr(data, name) < 1:
-            raise ValueError(f"data.{name}={getattr(data, name)}; allowed: >= 1")
-    for name in ("branch_rate", "p_learner", "describe_rate", "plan_noise_rate"):
-        if not 0.0 <= getattr(data, name) <= 1.0:
-            raise ValueError(f"data.{name}={getattr(data, name)}; allowed: 0 <= {name} <= 1")
-    for name in ("demo_failure_rate", "demo_noise_rate", "demo_retry_rate", "branch_failure_rate"):
-        if not 0.0 <= getattr(data, name) < 1.0:
-            raise ValueError(f"data.{name}={getattr(data, name)}; allowed: 0 <= {name} < 1")
-    if data.history_len < config.vlm.history_len:
-        raise ValueError(f"data.history_len={data.history_len}; allowed: >= vlm.history_len={config.vlm.history_len}")
-    if data.describe_source not in ("demos", "perception"):
-        raise ValueError(f"data.describe_source={data.describe_source!r}; allowed: 'demos' or 'perception'")
-    if not 0.0 < data.replay_rate <= 1.0:
-        raise ValueError(f"data.replay_rate={data.replay_rate}; allowed: 0 < replay_rate <= 1")
-    if data.describe_source == "perception" and (config.vlm.pretrained_dir or config.train_vision.max_epochs == 0):
-        raise ValueError("data.describe_source='perception' needs the vision stage's boards; allowed only with "
-                         "train_vision.max_epochs > 0 and no vlm.pretrained_dir")

@@ -19,9 +19,9 @@ def test_collect_demos_at_smoke_scale_resumes(tmp_path, capsys):
 
 
 def test_collect_errors_name_the_problem(tmp_path):
-    with pytest.raises(SystemExit, match=r"stage rollouts cannot start: .*smoke/checkpoints/pretrain/done.json is missing"):
+    with pytest.raises(SystemExit, match=r"stage rollouts cannot start: .*smoke/checkpoints/pretrain/done.json nor"):
         main(["collect", "--scale", "smoke", "--what", "rollouts", "--results", str(tmp_path)])
-    with pytest.raises(SystemExit, match=r"data.p_learner=2; allowed: 0 <= p_learner <= 1"):
+    with pytest.raises(SystemExit, match=r"data.p_learner=2.0; allowed: 0 <= p_learner <= 1"):
         main(["collect", "--scale", "smoke", "--results", str(tmp_path), "--set", "data__p_learner=2"])
     with pytest.raises(SystemExit, match=r"data.n_train_tasks=5000; allowed: at most 2000"):
         main(["collect", "--scale", "smoke", "--results", str(tmp_path), "--set", "data__n_train_tasks=5000"])

@@ -1,0 +1,52 @@
+"""Errors a person can fix, and reading and writing files so that every failure names its path.
+
+`InputError` is a `ValueError` whose message names the file or value at fault and what to do;
+`vgmr` (`cli.main`) prints it, and any `OSError`, as one line instead of a traceback. This
+module imports nothing from vgmr, so that every layer can raise through it.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+from pathlib import Path
+from typing import Any
+
+
+class InputError(ValueError):
+    """A file that cannot be read or written, or a value that does not fit: the message names
+    the path or the value and what to do about it."""
+
+
+# What to do about an OSError, by its errno; the default covers the rest.
+ADVICE = {
+    errno.ENOSPC: "free some disk space and run the same command again (it resumes)",
+    errno.EDQUOT: "free some disk quota and run the same command again (it resumes)",
+    errno.EACCES: "make it writable (or readable), or pass another --results / --out",
+    errno.EPERM: "make it writable (or readable), or pass another --results / --out",
+    errno.EROFS: "the file system is read-only: pass another --results / --out on a writable one",
+    errno.EISDIR: "a directory is where a file was expected: pass the file's path, or move the directory aside",
+    errno.ENOTDIR: "a file is where a directory was expected: move the file aside",
+    errno.ENOENT: "check the path",
+}
+
+
+def explain(error: OSError, path: str | Path | None = None) -> str:
+    """One line for `error`: the path (`error.filename`, else `path`), the system's reason, what to do."""
+    where = error.filename if error.filename is not None else path
+    if error.errno is None:  # raised with a message of its own (e.g. FileNotFoundError("seed file ..."))
+        return str(error)
+    reason = error.strerror or str(error)
+    advice = ADVICE.get(error.errno, "check the file and its folder, then run the same command again")
+    return f"{where}: {reason}; {advice}" if where is not None else f"{reason}; {advice}"
+
+
+def read_json(path: str | Path, remedy: str) -> Any:
+    """The JSON in `path`; an unreadable or corrupt file is an `InputError` naming it and `remedy`."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise InputError(f"{path} is not valid JSON ({error}); {remedy}") from None
+    except OSError as error:
+        raise InputError(explain(error, path)) from None
