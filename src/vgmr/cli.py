@@ -128,8 +128,8 @@ def evaluate(args: argparse.Namespace) -> int:
     from accelerate import PartialState
 
     from vgmr.agents.factory import agent_record, build_agent
+    from vgmr.evaluation.episode_files import merge_parts
     from vgmr.evaluation.harness import evaluate as run_evaluation
-    from vgmr.evaluation.harness import merge_parts
     from vgmr.seeds import load_seeds
     from vgmr.training.pipeline import Pipeline
 

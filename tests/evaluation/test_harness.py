@@ -7,9 +7,8 @@ import pytest
 from vgmr.agents import RandomAgent
 from vgmr.config import EnvConfig
 from vgmr.env import Expert, generate_task
-from vgmr.evaluation.harness import (
-    evaluate, merge_parts, one_step_advantage, part_path, record_path, run_episode,
-)
+from vgmr.evaluation.episode_files import merge_parts, part_path
+from vgmr.evaluation.harness import evaluate, one_step_advantage, record_path, run_episode
 
 ENV = EnvConfig(image_size=32, max_steps=30)
 
@@ -144,3 +143,87 @@ class OracleAgent:
 def test_an_expert_episode_is_all_optimal_steps_from_the_proposal():
     row = run_episode(OracleAgent(), generate_task(4), ENV)
     assert row["success"] == 1 and row["optimal_steps"] == row["steps"] == row["optimal_from_proposal"]
+
+
+def test_a_torn_last_row_is_rerun_and_nothing_is_appended_to_it(tmp_path):
+    out = tmp_path / "episodes.csv"
+    evaluate(partial(RandomAgent, seed=1), "random", "none", [0, 1], 1, out, ENV)
+    whole = out.read_bytes()
+    out.write_bytes(whole[: whole.rindex(b",", 0, whole.rindex(b"[")) - 3])  # cut inside the last row
+    evaluate(partial(RandomAgent, seed=1), "random", "none", [0, 1, 2], 1, out, ENV)
+    assert episodes_in(out) == [(0, 0), (1, 0), (2, 0)]  # seed 1 ran again, after the whole rows
+    assert out.read_bytes().startswith(whole[: whole.index(b"random,none,1,")])
+
+
+def test_wrong_episode_lists_are_errors_naming_the_value(tmp_path):
+    out = tmp_path / "episodes.csv"
+    run = partial(evaluate, partial(RandomAgent, seed=1), "random", "none", out=out, env_config=ENV)
+    with pytest.raises(ValueError, match="task seeds 3 are listed more than once; allowed: each seed once"):
+        run([3, 4, 3], 1)
+    with pytest.raises(ValueError, match="no task seeds to evaluate"):
+        run([], 1)
+    with pytest.raises(ValueError, match="n_configs=0; allowed: >= 1"):
+        run([3], 0)
+    with pytest.raises(ValueError, match="processes=1.5; allowed: an integer"):
+        run([3], 1, processes=1.5)
+    assert not out.exists()
+
+
+KILLED_PARENT = """
+import os, sys, time
+from functools import partial
+from vgmr.agents import RandomAgent
+from vgmr.config import EnvConfig
+from vgmr.evaluation.harness import evaluate
+
+class SlowAgent(RandomAgent):
+    def __init__(self, pids):
+        super().__init__(seed=1)
+        open(os.path.join(pids, str(os.getpid())), "w").close()
+
+    def act(self, obs, history):
+        time.sleep(0.2)
+        return super().act(obs, history)
+
+if __name__ == "__main__":
+    out, pids = sys.argv[1], sys.argv[2]
+    evaluate(partial(SlowAgent, pids), "random", "none", list(range(12)), 1, out, EnvConfig(image_size=32, max_steps=3),
+             processes=2)
+"""
+
+
+def alive(pid):
+    """Running, not merely a zombie that nobody reaped."""
+    try:
+        with open(f"/proc/{pid}/stat") as handle:
+            return handle.read().rsplit(")", 1)[1].split()[0] not in "ZX"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.slow
+def test_workers_end_with_their_killed_parent_and_a_rerun_loses_nothing(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script, out, pids = tmp_path / "run.py", tmp_path / "episodes.csv", tmp_path / "pids"
+    script.write_text(KILLED_PARENT)
+    pids.mkdir()
+    parent = subprocess.Popen([sys.executable, str(script), str(out), str(pids)], env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    deadline = time.monotonic() + 300
+    while not all(part_path(out, i).exists() and episodes_in(part_path(out, i)) for i in range(2)):
+        assert time.monotonic() < deadline and parent.poll() is None, "the workers wrote no episodes"
+        time.sleep(0.2)
+    workers = [int(p.name) for p in pids.iterdir()]
+    parent.send_signal(signal.SIGKILL)
+    parent.wait()
+    deadline = time.monotonic() + 10
+    while any(alive(pid) for pid in workers):
+        assert time.monotonic() < deadline, f"workers {workers} outlived their parent"
+        time.sleep(0.2)
+    evaluate(partial(RandomAgent, seed=1), "random", "none", list(range(12)), 1, out, ENV)
+    assert sorted(episodes_in(out)) == [(seed, 0) for seed in range(12)]  # each episode once, none lost
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["episodes.csv", "pids", "run.py"]

@@ -16,7 +16,8 @@ from pathlib import Path
 import pandas as pd
 
 from vgmr.agents.factory import DYNAMICS, METHODS, USES_DYNAMICS, agent_record, build_agent
-from vgmr.evaluation.harness import COLUMNS, evaluate, has_no_episodes
+from vgmr.evaluation.episode_files import COLUMNS, has_no_episodes
+from vgmr.evaluation.harness import evaluate
 from vgmr.evaluation.summary import SUMMARY_COLUMNS, summarize
 from vgmr.provenance import run_info, write_json_atomic
 from vgmr.training.pipeline import Pipeline

@@ -7,8 +7,9 @@ optimal steps (the action brought the goal one step closer) and how many of them
 the proposal already gave (Fig. 2b), and `revisions`:
 JSON of every step where reflection changed the proposal, with the true one-step
 advantage d(s) - d(s') of the proposed and of the final action from the simulator.
-The CSV is appended episode by episode, so an interrupted run loses at most the
-episode in flight; finished episodes are skipped on restart.
+The CSV is appended episode by episode, each row whole and on the disk before the next episode
+(`episode_files`), so an interrupted run loses at most the episode in flight; finished episodes
+are skipped on restart, and each (seed, configuration) is run once: a seed listed twice is an error.
 
 Beside it, `<out>.run.json` keeps per method × dynamics the record of what its episodes
 depend on (config sections, checkpoint fingerprints: `agents.factory.agent_record`) with
@@ -18,11 +19,15 @@ so that one file never mixes two configurations.
 
 from __future__ import annotations
 
-import csv
+import collections
+import ctypes
 import json
+import os
+import signal
+import sys
+import threading
 import time
-from collections.abc import Callable, Iterable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -32,12 +37,10 @@ from vgmr.agents.base import Agent
 from vgmr.config import EnvConfig
 from vgmr.env import ActionParseError, AssemblyEnv, Expert, State, Task, generate_task, parse_action
 from vgmr.env.rules import transition
+from vgmr.errors import read_json
+from vgmr.evaluation.episode_files import appending, episode_keys, merge_parts, part_path
 from vgmr.provenance import stamp, write_json_atomic
-
-COLUMNS = (
-    "method", "dynamics", "task_seed", "config", "success", "steps", "sec_per_step",
-    "reflections", "invalid_actions", "fallbacks", "optimal_steps", "optimal_from_proposal", "revisions",
-)
+from vgmr.typed import typed
 
 
 def one_step_advantage(task: Task, expert: Expert, state: State, action: str) -> int:
@@ -91,48 +94,9 @@ def run_episode(agent: Agent, task: Task, env_config: EnvConfig, reset_seed: int
     }
 
 
-def has_no_episodes(path: Path) -> bool:
-    """Missing, or empty: an eval killed before its header reached the disk."""
-    return not path.exists() or path.stat().st_size == 0
-
-
-def _episode_keys(path: Path) -> set[tuple[str, str, int, int]]:
-    """(method, dynamics, task_seed, config) of every row of the episode file at `path`."""
-    if has_no_episodes(path):
-        return set()
-    with path.open(newline="") as handle:
-        reader = csv.DictReader(handle)
-        missing = set(COLUMNS) - set(reader.fieldnames or ())
-        if missing:
-            raise ValueError(f"{path}: not an episode file of this harness; missing columns {sorted(missing)}")
-        return {_episode_key(row) for row in reader}
-
-
-def _episode_key(row: dict[str, str]) -> tuple[str, str, int, int]:
-    return row["method"], row["dynamics"], int(row["task_seed"]), int(row["config"])
-
-
 def finished_episodes(path: Path, method: str, dynamics: str) -> set[tuple[int, int]]:
     """(task_seed, config) pairs of `method` × `dynamics` already in the CSV at `path`."""
-    return {(s, c) for m, d, s, c in _episode_keys(path) if (m, d) == (method, dynamics)}
-
-
-@contextmanager
-def _appending(path: Path) -> Iterator[Callable[[dict[str, Any]], None]]:
-    """`write(row)` appending episode rows to `path` (after a header when it has none), each
-    flushed to disk, so that an interruption loses at most the row in flight."""
-    new_file = has_no_episodes(path)
-    with path.open("a", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=COLUMNS)
-        if new_file:
-            writer.writeheader()
-            handle.flush()
-
-        def write(row: dict[str, Any]) -> None:
-            writer.writerow(row)
-            handle.flush()
-
-        yield write
+    return {(s, c) for m, d, s, c in episode_keys(path) if (m, d) == (method, dynamics)}
 
 
 def record_path(out: Path) -> Path:
@@ -146,7 +110,8 @@ def checked_records(out: Path, method: str, dynamics: str, record: dict[str, Any
     (`has_episodes`: it already holds some), or None when they hold it already; stops when
     those episodes were run with another record (naming the fields that differ)."""
     path, key = record_path(out), f"{method}/{dynamics}"
-    records = json.loads(path.read_text()) if path.exists() else {}
+    remedy = f"it records what {out}'s episodes were run with: restore it, or move both files aside and run again"
+    records = read_json(path, remedy) if path.exists() else {}
     if key in records:
         changed = _differences(records[key]["record"], record)
         if changed:
@@ -167,25 +132,6 @@ def _differences(old: Any, new: Any, prefix: str = "") -> list[str]:
     return [] if old == new else [f"{prefix.rstrip('.')}: {old!r} -> {new!r}"]
 
 
-def part_path(out: Path, index: int) -> Path:
-    """The episode file process `index` of a split evaluation appends to, until `merge_parts`."""
-    return out.with_name(f"{out.stem}.part{index}{out.suffix}")
-
-
-def merge_parts(out: Path) -> Path:
-    """Append to `out` the episodes of its part files that it lacks, then delete the parts;
-    a merge interrupted between the two repeats itself harmlessly."""
-    for part in sorted(out.parent.glob(f"{out.stem}.part*{out.suffix}")):
-        if not has_no_episodes(part):
-            have = _episode_keys(out)
-            with part.open(newline="") as handle, _appending(out) as write:
-                for row in csv.DictReader(handle):
-                    if _episode_key(row) not in have:
-                        write(row)
-        part.unlink()
-    return out
-
-
 def evaluate(
     make_agent: Callable[[], Agent],
     method: str,
@@ -202,21 +148,23 @@ def evaluate(
 
     `make_record()` (what the episodes depend on) is checked against `out`'s before the
     agent is built (`checked_records`) and kept once it is; None checks nothing. It is
-    called, like `make_agent`, only when an episode is left to run.
+    called, like `make_agent`, only when an episode is left to run; with none left,
+    nothing is written (a read-only results folder that is up to date is fine).
 
     `shard = (index, count)` with count > 1 keeps every count-th episode not in `out` and
     appends it to `part_path(out, index)`, so that processes of an `accelerate launch`
     split the work; `merge_parts` joins them. `processes` > 1 does that here, with spawned
     processes of one thread each (on a CPU, one core an evaluation: the condition the
-    default run's seconds per step were measured in). `make_agent` must then pickle (a
-    `functools.partial` of a module-level function, not a lambda).
+    default run's seconds per step were measured in) that end when this process does.
+    `make_agent` must then pickle (a `functools.partial` of a module-level function, not a lambda).
     """
+    task_seeds = check_episodes(list(task_seeds), n_configs)
+    processes = typed("processes", processes, int)
     if processes < 1:
         raise ValueError(f"processes={processes}; allowed: >= 1")
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     if processes > 1:
-        return _evaluate_in_processes(make_agent, method, dynamics, list(task_seeds), n_configs, out, env_config,
+        return _evaluate_in_processes(make_agent, method, dynamics, task_seeds, n_configs, out, env_config,
                                       processes, make_record)
     index, count = shard
     if count == 1:
@@ -233,12 +181,27 @@ def evaluate(
     agent = make_agent()
     if records is not None:  # only now, so that an agent that cannot be built (no endpoint) leaves no record
         write_json_atomic(record_path(out), records)
-    with _appending(target) as write:
+    with appending(target) as write:
         for seed, config in tqdm(todo, desc=f"eval {method}/{dynamics}" + (f" {index + 1}/{count}" if count > 1 else "")):
             task = generate_task(seed, level=env_config.level, config=config)
             row = run_episode(agent, task, env_config, reset_seed=seed * 10 + config)
             write({"method": method, "dynamics": dynamics, "task_seed": seed, "config": config, **row})
     return target
+
+
+def check_episodes(task_seeds: list[int], n_configs: int) -> list[int]:
+    """The seeds as integers, after checking that they are some, each once, and that `n_configs` >= 1:
+    a seed listed twice would run (and write) its episodes twice."""
+    seeds = [typed("task seed", seed, int) for seed in task_seeds]
+    if not seeds:
+        raise ValueError("no task seeds to evaluate; allowed: at least one seed")
+    repeated = sorted(seed for seed, times in collections.Counter(seeds).items() if times > 1)
+    if repeated:
+        raise ValueError(f"task seeds {', '.join(map(str, repeated))} are listed more than once; allowed: each "
+                         "seed once")
+    if typed("n_configs", n_configs, int) < 1:
+        raise ValueError(f"n_configs={n_configs}; allowed: >= 1 initial configuration per task")
+    return seeds
 
 
 def _evaluate_in_processes(make_agent: Callable[[], Agent], method: str, dynamics: str, task_seeds: list[int],
@@ -248,13 +211,38 @@ def _evaluate_in_processes(make_agent: Callable[[], Agent], method: str, dynamic
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    import torch
-
     merge_parts(out)
     with ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=torch.set_num_threads, initargs=(1,)) as pool:
+                             initializer=start_worker, initargs=(os.getpid(),)) as pool:
         jobs = [pool.submit(evaluate, make_agent, method, dynamics, task_seeds, n_configs, out, env_config,
                             shard=(index, processes), make_record=make_record) for index in range(processes)]
         for job in jobs:
             job.result()  # a failed process raises its error here
     return merge_parts(out)
+
+
+PR_SET_PDEATHSIG = 1
+"""prctl(2) option: the signal a process gets when its parent dies (Linux)"""
+
+
+def start_worker(parent: int) -> None:
+    """Initialiser of an evaluation process: one torch thread, and an end when `parent` ends.
+
+    Linux sends SIGKILL on the parent's death (`PR_SET_PDEATHSIG`); a thread that watches
+    the parent's pid covers other systems and a parent that died before the call took effect.
+    Rows are whole on the disk before each next episode, so a worker killed anywhere loses
+    only its episode in flight.
+    """
+    import torch
+
+    torch.set_num_threads(1)
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    threading.Thread(target=_end_with, args=(parent,), daemon=True).start()
+
+
+def _end_with(parent: int, every: float = 1.0) -> None:
+    """Exit this process once `parent` is no longer its parent (an orphan's parent becomes another process)."""
+    while os.getppid() == parent:
+        time.sleep(every)
+    os._exit(1)
