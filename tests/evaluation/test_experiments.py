@@ -64,3 +64,35 @@ def test_the_summary_file_lists_methods_in_the_papers_order(tmp_path):
     bc = pd.read_csv(experiments.episodes_path(pipeline, "random", "none")).assign(method="bc")
     experiments.record_summary(pipeline, bc)
     assert pd.read_csv(tmp_path / "smoke" / "summary.csv")["method"].tolist() == ["random", "bc"]
+
+
+@pytest.mark.parametrize("eval_tasks", [-1, 0, 101, 1.5, "ten"])
+def test_a_notebooks_task_count_out_of_range_is_an_error_naming_it(eval_tasks):
+    with pytest.raises(ValueError, match=rf"eval_tasks={eval_tasks!r}; allowed: "):
+        experiments.eval_seeds(eval_tasks)
+    assert experiments.eval_seeds(3) == experiments.load_seeds("eval")[:3]
+
+
+def test_unknown_method_or_dynamics_names_are_errors_listing_the_allowed_ones(tmp_path):
+    assert experiments.method_runs("bc, ours", "sim,diffusion") == [("bc", "none"), ("ours", "sim"),
+                                                                    ("ours", "diffusion")]
+    with pytest.raises(ValueError, match="unknown method 'ourz'; allowed: random, zero_shot, mcts"):
+        experiments.method_runs("bc,ourz", "sim")
+    with pytest.raises(ValueError, match="dynamics 'simm' for ours; allowed: sim, diffusion"):
+        experiments.method_runs("ours", "simm")
+    with pytest.raises(ValueError, match="methods='' names no method"):
+        experiments.method_runs("", "sim")
+    pipeline = Pipeline(load_config("smoke", env__max_steps=1), tmp_path)
+    with pytest.raises(ValueError, match="unknown method 'ourz'"):  # before anything runs or is skipped
+        experiments.run_methods(pipeline, [("random", "none"), ("ourz", "none")], [0], 1, run_missing=False)
+
+
+def test_a_torn_last_row_is_left_out_of_the_figures_and_a_damaged_summary_names_itself(tmp_path):
+    pipeline = Pipeline(load_config("smoke", env__max_steps=1), tmp_path)
+    experiments.run_methods(pipeline, [("random", "none")], [0, 1], 1)
+    path = experiments.episodes_path(pipeline, "random", "none")
+    path.write_bytes(path.read_bytes()[:-9])  # an eval killed mid-row
+    assert experiments.load_episodes(pipeline, "random", "none", [0, 1], 1)["task_seed"].tolist() == [0]
+    (tmp_path / "smoke" / "summary.json").write_text("{")
+    with pytest.raises(ValueError, match=r"summary.json is not valid JSON .*; delete it"):
+        experiments.summarize_episodes(pipeline)

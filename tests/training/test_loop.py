@@ -130,3 +130,32 @@ def test_a_budget_shorter_than_an_epoch_stops_mid_epoch_and_still_validates(tmp_
     # One training batch of the epoch's five (accelerate's loader collates one ahead), then validation.
     assert batches == [16, 16, 10]
     assert (tmp_path / "stage" / "best").is_dir() and (tmp_path / "stage" / "done.json").exists()
+
+
+def test_damaged_stage_files_are_errors_naming_them_and_what_to_do(tmp_path):
+    corrupt_file = b"{not json"
+    from vgmr.errors import InputError
+
+    stage = tmp_path / "stage"
+    train(Regressor(), stage)
+    (stage / "done.json").write_bytes(corrupt_file)
+    with pytest.raises(InputError, match=rf"{stage / 'done.json'} is not valid JSON .*; delete it and train"):
+        train(Regressor(), stage)
+    (stage / "done.json").unlink()
+    (stage / "state" / "model.safetensors").write_bytes(b"\x00" * 64)
+    with pytest.raises(InputError, match=rf"{stage / 'state'}: the training state cannot be read .*; delete "
+                                         rf"{stage / 'state'} to train the stage from its start"):
+        train(Regressor(), stage)
+    (stage / "state" / "progress.json").write_bytes(corrupt_file)
+    with pytest.raises(InputError, match=rf"{stage / 'state' / 'progress.json'} is not valid JSON"):
+        train(Regressor(), stage)
+
+
+def test_damaged_best_weights_of_a_finished_stage_are_an_error_naming_them(tmp_path):
+    from vgmr.errors import InputError
+
+    stage = tmp_path / "stage"
+    train(Regressor(), stage)
+    (stage / "best" / "model.safetensors").write_bytes(b"not weights")
+    with pytest.raises(InputError, match=rf"{stage / 'best'}: the stage's best weights cannot be loaded"):
+        train(Regressor(), stage)

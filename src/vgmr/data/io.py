@@ -22,9 +22,10 @@ from PIL import Image
 
 from vgmr.data.schema import IMAGE_COLUMNS, schema
 from vgmr.data.schema import columns as kind_columns
+from vgmr.errors import InputError
 
 
-class DataError(ValueError):
+class DataError(InputError):
     """Missing, corrupt or mismatched data; the message names the file and the problem."""
 
 

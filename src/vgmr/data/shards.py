@@ -21,6 +21,7 @@ import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
 from vgmr.data.io import DataError, write_shard
+from vgmr.errors import read_json
 from vgmr.provenance import git_revision, write_json_atomic
 
 MANIFEST, PARAMS = "manifest.json", "params.json"
@@ -105,7 +106,7 @@ def collect_shards(
 def _start(out_dir: Path, params: dict[str, Any]) -> None:
     """Write params.json; shards made with other params are stale and go first."""
     path = out_dir / PARAMS
-    if path.is_file() and json.loads(path.read_text()) == params:
+    if path.is_file() and read_json(path, "delete it: collection starts again with fresh shards") == params:
         return
     stale = sorted(out_dir.glob("*/shard-*.parquet"))
     if stale:

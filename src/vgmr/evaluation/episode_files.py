@@ -46,6 +46,13 @@ def read_rows(path: Path) -> list[dict[str, str]]:
     return _scan(path)[0]
 
 
+def whole_rows(path: Path) -> bytes:
+    """The header and whole rows of `path` as they are on the disk, a torn or unparsable last row cut off."""
+    end = _scan(path)[1]
+    with path.open("rb") as handle:
+        return handle.read(end)
+
+
 def episode_keys(path: Path) -> set[EpisodeKey]:
     """(method, dynamics, task_seed, config) of every whole row of the episode file at `path`."""
     return {episode_key(row) for row in read_rows(path)}

@@ -8,7 +8,7 @@ configurations and git revision of the run that last summarised it.
 
 from __future__ import annotations
 
-import json
+import io
 from collections.abc import Sequence
 from functools import partial
 from pathlib import Path
@@ -16,11 +16,14 @@ from pathlib import Path
 import pandas as pd
 
 from vgmr.agents.factory import DYNAMICS, METHODS, USES_DYNAMICS, agent_record, build_agent
-from vgmr.evaluation.episode_files import COLUMNS, has_no_episodes
+from vgmr.errors import InputError, read_json
+from vgmr.evaluation.episode_files import COLUMNS, has_no_episodes, whole_rows
 from vgmr.evaluation.harness import evaluate
 from vgmr.evaluation.summary import SUMMARY_COLUMNS, summarize
 from vgmr.provenance import run_info, write_json_atomic
+from vgmr.seeds import load_seeds
 from vgmr.training.pipeline import Pipeline
+from vgmr.typed import typed
 
 # The paper's numbers (%, Fig. 3 success; Fig. 4a seconds per step; Fig. 4b success).
 PAPER_SUCCESS = {
@@ -38,6 +41,37 @@ def episodes_path(pipeline: Pipeline, method: str, dynamics: str) -> Path:
     return pipeline.root / "episodes" / f"{method}_{dynamics}.csv"
 
 
+def eval_seeds(eval_tasks: int, split: str = "eval") -> list[int]:
+    """The first `eval_tasks` seeds of `seeds/<split>.txt`: a figure notebook's task list, its
+    parameter checked (a slice would take -1 as "all but the last" and 0 as none)."""
+    seeds = load_seeds(split)
+    count = typed("eval_tasks", eval_tasks, int)
+    if not 1 <= count <= len(seeds):
+        raise ValueError(f"eval_tasks={eval_tasks!r}; allowed: 1 to {len(seeds)}, the seeds in seeds/{split}.txt")
+    return seeds[:count]
+
+
+def method_runs(methods: str, dynamics: str) -> list[tuple[str, str]]:
+    """(method, dynamics) of a notebook's comma-separated `methods` and `dynamics`: each method
+    that imagines once per dynamics, the others with "none"; an unknown name lists the allowed ones."""
+    names = [name.strip() for name in typed("methods", methods, str).split(",") if name.strip()]
+    variants = [name.strip() for name in typed("dynamics", dynamics, str).split(",") if name.strip()]
+    runs = [(m, d) for m in names for d in (variants if m in USES_DYNAMICS else ["none"])]
+    if not runs:
+        raise ValueError(f"methods={methods!r} names no method; allowed: {', '.join(METHODS)}")
+    check_runs(runs)
+    return runs
+
+
+def check_runs(runs: Sequence[tuple[str, str]]) -> None:
+    """Every (method, dynamics) names a method of `METHODS` and, where it imagines, one of `DYNAMICS`."""
+    for method, dynamics in runs:
+        if method not in METHODS:
+            raise ValueError(f"unknown method {method!r}; allowed: {', '.join(METHODS)}")
+        if method in USES_DYNAMICS and dynamics not in DYNAMICS:
+            raise ValueError(f"dynamics {dynamics!r} for {method}; allowed: {', '.join(DYNAMICS)}")
+
+
 def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequence[int], n_configs: int,
                 skip_unavailable: bool = True, run_missing: bool = True, processes: int = 1) -> pd.DataFrame:
     """Evaluate every (method, dynamics) in `runs` on `seeds` x configurations; their summary.
@@ -53,6 +87,7 @@ def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequ
     """
     from vgmr.agents.zero_shot import Unavailable
 
+    check_runs(runs)
     paths = []
     for method, dynamics in runs:
         dynamics = dynamics if method in USES_DYNAMICS else "none"
@@ -82,8 +117,15 @@ def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequ
 
 
 def _read_episodes(paths: Sequence[Path]) -> pd.DataFrame:
-    frames = [pd.read_csv(p) for p in paths if not has_no_episodes(p)]
+    frames = [read_episodes(p) for p in paths if not has_no_episodes(p)]
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=list(COLUMNS))
+
+
+def read_episodes(path: Path) -> pd.DataFrame:
+    """The whole rows of an episode file: a torn last row (an interrupted eval) is left out, as
+    the harness leaves it out when it resumes."""
+    data = whole_rows(path)
+    return pd.read_csv(io.BytesIO(data)) if data else pd.DataFrame(columns=list(COLUMNS))
 
 
 def asked_episodes(episodes: pd.DataFrame, seeds: Sequence[int], n_configs: int) -> pd.DataFrame:
@@ -98,7 +140,7 @@ def load_episodes(pipeline: Pipeline, method: str, dynamics: str, seeds: Sequenc
     if not path.exists():
         raise FileNotFoundError(f"no episodes of {method}/{dynamics} in {path}; evaluate first "
                                 f"(vgmr eval, or make reproduce)")
-    return asked_episodes(pd.read_csv(path), seeds, n_configs)
+    return asked_episodes(read_episodes(path), seeds, n_configs)
 
 
 def summarize_episodes(pipeline: Pipeline) -> pd.DataFrame:
@@ -117,7 +159,8 @@ def record_summary(pipeline: Pipeline, episodes: pd.DataFrame) -> pd.DataFrame:
     summary = _merge_summary(summary_path, summarize(episodes))
     summary.to_csv(summary_path, index=False)
     record_path = summary_path.with_suffix(".json")
-    runs = json.loads(record_path.read_text())["runs"] if record_path.exists() else {}
+    remedy = "delete it: the next summary writes it again, with the runs it then summarises"
+    runs = read_json(record_path, remedy)["runs"] if record_path.exists() else {}
     revision = run_info({})["git_revision"]
     for (method, dynamics), group in episodes.groupby(["method", "dynamics"], sort=False):
         runs[f"{method}/{dynamics}"] = {"seeds": [int(s) for s in group["task_seed"].unique()],
@@ -130,12 +173,20 @@ def _merge_summary(path: Path, new: pd.DataFrame) -> pd.DataFrame:
     """Replace the rows of the methods just summarised, keep the others; in the order of
     `METHODS`, then none / sim / diffusion."""
     if path.exists():
-        old = pd.read_csv(path)
+        old = _read_summary(path)
         keys = set(zip(new["method"], new["dynamics"]))
         new = pd.concat([old[[k not in keys for k in zip(old["method"], old["dynamics"])]], new], ignore_index=True)
     rank = {(m, d): (i, j) for i, m in enumerate(METHODS) for j, d in enumerate(("none", *DYNAMICS))}
     order = sorted(range(len(new)), key=lambda i: rank.get((new["method"][i], new["dynamics"][i]), (len(rank), 0)))
     return new.iloc[order].reset_index(drop=True)
+
+
+def _read_summary(path: Path) -> pd.DataFrame:
+    try:
+        return pd.read_csv(path)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
+        raise InputError(f"{path} cannot be read ({error}); delete it: the next summary writes it again from "
+                         "the episode files") from None
 
 
 def paper_table(summary: pd.DataFrame) -> str:

@@ -16,7 +16,6 @@ skipped.
 from __future__ import annotations
 
 import csv
-import json
 import math
 import shutil
 import time
@@ -31,6 +30,7 @@ from torch.utils.data import DataLoader, Dataset, Subset
 from tqdm.auto import tqdm
 
 from vgmr.config import TrainConfig
+from vgmr.errors import InputError, read_json
 from vgmr.provenance import run_info, write_json_atomic
 
 
@@ -47,9 +47,14 @@ class FitResult:
 
 
 def is_up_to_date(out_dir: str | Path, fingerprint: str) -> bool:
-    """Whether the stage in `out_dir` finished with this fingerprint."""
+    """Whether the stage in `out_dir` finished with this fingerprint (a corrupt done.json is an
+    `InputError` naming it)."""
     done = Path(out_dir) / "done.json"
-    return done.exists() and json.loads(done.read_text()).get("fingerprint") == fingerprint
+    return done.exists() and _read_done(done).get("fingerprint") == fingerprint
+
+
+def _read_done(done: Path) -> dict:
+    return read_json(done, "delete it and train the stage again (it resumes from its state/ when that is intact)")
 
 
 def split_indices(n: int, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
@@ -85,8 +90,8 @@ def fit(
     out = Path(out_dir)
     done = out / "done.json"
     if is_up_to_date(out, fingerprint):
-        load(out / "best")
-        summary = json.loads(done.read_text())["result"]
+        _load_best(load, out)
+        summary = _read_done(done)["result"]
         return FitResult(summary["best_val_loss"], summary["epochs"], "up to date")
     _recover_interrupted_swaps(out)
     progress = _read_progress(out, fingerprint)
@@ -102,7 +107,7 @@ def fit(
     scheduler = lr_schedule(optimizer, config, steps_per_epoch=max(len(train_idx) // config.batch_size, 1))
     model, optimizer, scheduler = accelerator.prepare(objective, optimizer, scheduler)
     if (out / "state").exists():
-        accelerator.load_state(str(out / "state"))
+        _load_state(accelerator, out / "state")
     val_loader = accelerator.prepare(DataLoader(Subset(dataset, val_idx), config.batch_size, collate_fn=collate_fn))
 
     stopped, start = "max_epochs", time.perf_counter() - progress["seconds"]
@@ -128,7 +133,7 @@ def fit(
             stopped = "budget"
             break
     accelerator.wait_for_everyone()
-    load(out / "best")
+    _load_best(load, out)
     result = FitResult(progress["best"], progress["epoch"], stopped)
     write_json_atomic(done, run_info(run_config or {}, fingerprint=fingerprint, train=asdict(config), result=asdict(result),
                                      n_train=len(train_idx), n_val=len(val_idx)))
@@ -204,8 +209,26 @@ def _read_progress(out: Path, fingerprint: str) -> dict | None:
     path = out / "state" / "progress.json"
     if not path.exists():
         return None
-    progress = json.loads(path.read_text())
+    progress = read_json(path, f"delete {path.parent} to train the stage from its start")
     return progress if progress.get("fingerprint") == fingerprint else None
+
+
+def _load_state(accelerator: Accelerator, state: Path) -> None:
+    """Resume from the checkpoint in `state`; a damaged one is an `InputError` naming it."""
+    try:
+        accelerator.load_state(str(state))
+    except Exception as error:  # safetensors, torch.load and accelerate raise many types for a damaged file
+        raise InputError(f"{state}: the training state cannot be read ({type(error).__name__}: {error}); "
+                         f"delete {state} to train the stage from its start") from error
+
+
+def _load_best(load: Callable[[Path], None], out: Path) -> None:
+    """Load the stage's best weights; damaged ones are an `InputError` naming them."""
+    try:
+        load(out / "best")
+    except Exception as error:  # as above: each model's loader raises its own types
+        raise InputError(f"{out / 'best'}: the stage's best weights cannot be loaded ({type(error).__name__}: "
+                         f"{error}); delete {out} and train the stage again") from error
 
 
 def _save_state(accelerator: Accelerator, out: Path, progress: dict) -> None:
