@@ -107,3 +107,26 @@ def test_colours_are_from_the_palette():
 def test_bad_seed_or_config_is_a_clear_error(seed, config):
     with pytest.raises(ValueError, match="non-negative integer"):
         generate_task(seed, config=config)
+
+
+def posed(**change):
+    data = generate_task(5).to_dict()
+    data["pieces"][1]["pose"] = {**data["pieces"][1]["pose"], **change}
+    return data
+
+
+@pytest.mark.parametrize("change", [{"x": float("nan")}, {"z": float("inf")}, {"length": "-inf"}])
+def test_a_pose_that_is_not_finite_is_an_error_naming_the_piece_and_the_value(change):
+    name, value = next(iter(change.items()))
+    with pytest.raises(ValueError, match=rf"'pieces\[1\].pose' has \{{'{name}': {float(value)}\}}; allowed: finite"):
+        Task.from_dict(posed(**change))
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"level": "easy"}, "task field 'level'='easy'; allowed: medium, hard"),
+    ({"seed": -4}, "task field 'seed'=-4; allowed: a non-negative integer, or null"),
+    ({"config": "2"}, "task field 'config'='2'; allowed: a non-negative integer, or null"),
+])
+def test_an_unknown_level_or_a_bad_seed_in_a_task_dict_is_named(change, message):
+    with pytest.raises(ValueError, match=message):
+        Task.from_dict({**HAND_WRITTEN, **change})

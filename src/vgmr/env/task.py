@@ -9,7 +9,8 @@ bodies for rendering (a hand-written task without poses gets a default layout).
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+import math
+from dataclasses import asdict, dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -173,6 +174,12 @@ def _task_from_dict(data: dict) -> Task:
     if sorted(slots) != sorted(colors):
         raise ValueError(f"task field 'table_slots'={slots!r} must list each piece colour exactly once")
     level = data.get("level", "hard")
+    if level not in LEVEL_SIZES:
+        raise ValueError(f"task field 'level'={level!r}; allowed: {', '.join(LEVEL_SIZES)}")
+    for name in ("seed", "config"):
+        value = data.get(name)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 0):
+            raise ValueError(f"task field {name!r}={value!r}; allowed: a non-negative integer, or null")
     task = Task(
         data.get("seed"), level, data.get("config"),
         tuple(Piece(c, k, p) for c, k, p in zip(colors, kinds, poses)),
@@ -228,6 +235,10 @@ def _read_poses(pieces_data, kinds, colors, dependencies) -> list[Pose]:
             poses.append(Pose.from_dict(pose))
         except (TypeError, KeyError, ValueError) as error:
             raise ValueError(f"task field 'pieces[{i}].pose' is malformed: {error}") from None
+        # NaN or inf would reach MuJoCo, which fails far from the task that carried it
+        bad = {k: v for k, v in asdict(poses[-1]).items() if k != "axis" and not math.isfinite(v)}
+        if bad:
+            raise ValueError(f"task field 'pieces[{i}].pose' has {bad}; allowed: finite numbers")
     return poses
 
 
