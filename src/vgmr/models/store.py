@@ -6,15 +6,25 @@ that training finished, else the one shipped with the repository under
 `done.json` (the fingerprint of the training config and data, written last).
 The training pipeline writes the first; agents, evaluation and notebooks read through
 the store, so a fresh clone runs every figure from the shipped models without training.
+
+The fingerprint says what a model was trained from; `weights_digest` says which weights
+are on the disk, so that a run record tells a damaged or replaced model from the one
+trained. Loading refuses weights that hold NaN or inf, naming the file.
 """
 
 from __future__ import annotations
 
-import json
+import functools
+import hashlib
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
+
+import torch
+from safetensors import safe_open
 
 from vgmr.config import Config, with_inference_fields
+from vgmr.errors import InputError, read_json
 from vgmr.models.critic import Critic
 from vgmr.models.dynamics import DiffusionDynamics
 from vgmr.models.trigger import Trigger
@@ -23,6 +33,10 @@ from vgmr.provenance import REPO_ROOT
 
 SHIPPED_ROOT = REPO_ROOT / "checkpoints"
 DONE = "done.json"
+WEIGHTS = "*.safetensors"
+"""the weight files of a checkpoint, at any depth under best/ (the dynamics keep theirs in unet/)"""
+
+T = TypeVar("T")
 
 
 class CheckpointStore:
@@ -50,28 +64,79 @@ class CheckpointStore:
 
     def record(self, stage: str) -> dict[str, Any]:
         """The stage's `done.json`: fingerprint, training config, result, git revision."""
-        path = self.stage_dir(stage) / DONE
-        try:
-            return json.loads(path.read_text())
-        except json.JSONDecodeError as error:
-            raise ValueError(f"{path} is not valid JSON ({error}); retrain with `vgmr train {stage}`") from None
+        return read_json(self.stage_dir(stage) / DONE, self._remedy(stage))
 
     def fingerprint(self, stage: str) -> str:
         return self.record(stage)["fingerprint"]
 
+    def weights_digest(self, stage: str) -> str:
+        """A short sha256 of the weight files of the stage's `best/` (their paths and bytes)."""
+        best = self.stage_dir(stage) / "best"
+        digest = hashlib.sha256()
+        for file in sorted(best.rglob(WEIGHTS)):
+            digest.update(f"{file.relative_to(best)}\0{_file_digest(*_identity(file))}\0".encode())
+        return digest.hexdigest()[:16]
+
     def load_policy(self, stage: str) -> VLMPolicy:
         """A trained policy: "pretrain", "posttrain" or "reflectvlm"."""
-        return VLMPolicy.from_pretrained(self.stage_dir(stage) / "best", config=self.config.vlm)
+        return self._load(stage, lambda best: VLMPolicy.from_pretrained(best, config=self.config.vlm))
 
     def load_critic(self) -> Critic:
-        return Critic.from_pretrained(self.stage_dir("critic") / "best")
+        return self._load("critic", Critic.from_pretrained)
 
     def load_trigger(self) -> Trigger:
         """The trained trigger, exiting at this configuration's threshold."""
-        trigger = Trigger.from_pretrained(self.stage_dir("trigger") / "best")
+        trigger = self._load("trigger", Trigger.from_pretrained)
         trigger.config = with_inference_fields(trigger.config, self.config.trigger)
         return trigger
 
     def load_dynamics(self) -> DiffusionDynamics:
         """The trained dynamics, sampling with this configuration's steps, guidance and dtype."""
-        return DiffusionDynamics.from_pretrained(self.stage_dir("dynamics") / "best").sample_with(self.config.dynamics)
+        return self._load("dynamics", DiffusionDynamics.from_pretrained).sample_with(self.config.dynamics)
+
+    def _load(self, stage: str, loader: Callable[[Path], T]) -> T:
+        """`loader(best)` after checking that every weight file of `best/` holds finite values; a
+        damaged checkpoint is an `InputError` naming the file and what to do."""
+        best = self.stage_dir(stage) / "best"
+        for file in sorted(best.rglob(WEIGHTS)):
+            problem = _weights_problem(*_identity(file))
+            if problem:
+                raise InputError(f"{file}: {problem}; {self._remedy(stage)}")
+        try:
+            return loader(best)
+        except (OSError, ValueError) as error:  # the loaders name the file in their message
+            raise InputError(f"{error}; {self._remedy(stage)}") from error
+
+    def _remedy(self, stage: str) -> str:
+        if self.stage_dir(stage).parent == self.shipped_root:
+            return f"restore the shipped model (git checkout {self.shipped_root / stage}) or train one: vgmr train {stage}"
+        return f"train it again: delete {self.trained_dir(stage)} and run vgmr train {stage}"
+
+
+def _identity(file: Path) -> tuple[str, tuple[int, ...]]:
+    """What the caches below are keyed on, so that a file replaced or rewritten in place is read again."""
+    stat = file.stat()
+    return str(file), (stat.st_ino, stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns)
+
+
+@functools.cache
+def _file_digest(path: str, version: tuple[int, ...]) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+@functools.cache
+def _weights_problem(path: str, version: tuple[int, ...]) -> str | None:
+    """Why the safetensors file at `path` is unusable (unreadable, or a tensor with NaN or inf), or None."""
+    try:
+        with safe_open(path, framework="pt") as handle:
+            for name in handle.keys():
+                tensor = handle.get_tensor(name)
+                if tensor.is_floating_point() and not torch.isfinite(tensor).all():
+                    return f"tensor {name!r} holds NaN or inf values, so the weights are damaged"
+    except Exception as error:  # safetensors raises its own error type for a damaged file
+        return f"not a readable safetensors file ({type(error).__name__}: {error})"
+    return None
