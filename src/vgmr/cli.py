@@ -1,9 +1,16 @@
-"""The `vgmr` command line (also `python -m vgmr`)."""
+"""The `vgmr` command line (also `python -m vgmr`).
+
+A problem the person running it can fix (a file that cannot be read or written: corrupt,
+missing, a directory, a read-only folder, a full disk; a value that does not fit) ends the
+command with one line that names the path or the value and what to do, never a traceback.
+"""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+
+from vgmr.errors import InputError, explain, read_json
 
 
 def play(args: argparse.Namespace) -> int:
@@ -98,19 +105,41 @@ def _load_config(args: argparse.Namespace):
 
 
 def _run_stages(config, results: str, stages: list[str]) -> int:
-    """Run pipeline stages; a missing or mismatched input stops with the file and the problem."""
+    """Run pipeline stages; a missing or mismatched input stops with the file and the problem.
+    When every stage was up to date, nothing is written (a read-only results folder is fine)."""
     from vgmr.data import DataError
     from vgmr.training.pipeline import Pipeline
 
     pipeline = Pipeline(config, results)
+    before = _stage_outputs(pipeline.root)
     for stage in stages:
         print(f"[{config.scale}] stage {stage}", flush=True)
         try:
             pipeline.run(stage)
         except (DataError, FileNotFoundError) as error:
             raise SystemExit(f"vgmr: stage {stage} cannot start: {error}") from None
-    print(f"stage records in {pipeline.write_record()}")
+    record = pipeline.root / "training.json"
+    if _stage_outputs(pipeline.root) != before or _recorded_config(record) != config.to_dict():
+        record = pipeline.write_record()
+    print(f"stage records in {record}")
     return 0
+
+
+def _stage_outputs(root: Path) -> dict[str, tuple[int, int]]:
+    """(mtime, size) of every file that `Pipeline.write_record` summarises: a stage that did
+    anything changed one of them."""
+    files = [*root.glob("data/*/manifest.json"), *root.glob("checkpoints/*/done.json"),
+             *root.glob("checkpoints/*/state/progress.json")]
+    return {str(f): (f.stat().st_mtime_ns, f.stat().st_size) for f in files}
+
+
+def _recorded_config(record: Path) -> dict | None:
+    """The config that `record` (training.json) was written with; None when it is missing or unreadable."""
+    try:
+        data = read_json(record, "") if record.exists() else None
+    except InputError:
+        return None
+    return data.get("config") if isinstance(data, dict) else None
 
 
 def train(args: argparse.Namespace) -> int:
@@ -134,6 +163,8 @@ def evaluate(args: argparse.Namespace) -> int:
     from vgmr.training.pipeline import Pipeline
 
     config = _load_config(args)
+    if args.configs < 1:
+        raise SystemExit(f"vgmr eval: --configs {args.configs}; allowed: >= 1 (configurations 0..N-1 of each task)")
     pipeline = Pipeline(config, args.results)
     state = PartialState()  # under `accelerate launch`, each process takes every n-th episode
     if state.num_processes > 1 and args.processes > 1:
@@ -153,7 +184,7 @@ def evaluate(args: argparse.Namespace) -> int:
         state.wait_for_everyone()
         if shared and state.is_main_process:
             merge_parts(out)
-    except (ValueError, FileNotFoundError) as error:
+    except ValueError as error:
         raise SystemExit(f"vgmr eval: {error}") from None
     print(f"episodes of {args.method}/{args.dynamics} in {out}")
     return 0
@@ -167,11 +198,8 @@ def validate(args: argparse.Namespace) -> int:
     from vgmr.seeds import load_seeds
     from vgmr.training.pipeline import Pipeline
 
-    try:
-        metrics, out = write_validation(Pipeline(_load_config(args), args.results), load_seeds(args.task_seeds),
-                                        args.limit, args.reflection_states)
-    except FileNotFoundError as error:
-        raise SystemExit(f"vgmr validate: {error}") from None
+    metrics, out = write_validation(Pipeline(_load_config(args), args.results), load_seeds(args.task_seeds),
+                                    args.limit, args.reflection_states)
     print(json.dumps(metrics, indent=2))
     print(f"written to {out}")
     return 0
@@ -182,11 +210,7 @@ def summary(args: argparse.Namespace) -> int:
     from vgmr.evaluation.experiments import paper_table, summarize_episodes
     from vgmr.training.pipeline import Pipeline
 
-    try:
-        table = summarize_episodes(Pipeline(_load_config(args), args.results))
-    except FileNotFoundError as error:
-        raise SystemExit(f"vgmr summary: {error}") from None
-    print(paper_table(table))
+    print(paper_table(summarize_episodes(Pipeline(_load_config(args), args.results))))
     return 0
 
 
@@ -254,4 +278,9 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return args.run(args)
+    try:
+        return args.run(args)
+    except InputError as error:
+        raise SystemExit(f"vgmr {args.command}: {error}") from None
+    except OSError as error:  # a read-only folder, a full disk, a directory where a file was expected
+        raise SystemExit(f"vgmr {args.command}: {explain(error)}") from None

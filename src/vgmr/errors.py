@@ -7,8 +7,10 @@ module imports nothing from vgmr, so that every layer can raise through it.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -29,16 +31,29 @@ ADVICE = {
     errno.ENOTDIR: "a file is where a directory was expected: move the file aside",
     errno.ENOENT: "check the path",
 }
+DEFAULT_ADVICE = "check that the disk has space and the folder is writable, then run the same command again"
 
 
 def explain(error: OSError, path: str | Path | None = None) -> str:
     """One line for `error`: the path (`error.filename`, else `path`), the system's reason, what to do."""
     where = error.filename if error.filename is not None else path
-    if error.errno is None:  # raised with a message of its own (e.g. FileNotFoundError("seed file ..."))
+    if error.errno is None and where is None:  # a message of its own (FileNotFoundError("seed file ..."))
         return str(error)
     reason = error.strerror or str(error)
-    advice = ADVICE.get(error.errno, "check the file and its folder, then run the same command again")
+    advice = ADVICE.get(error.errno, DEFAULT_ADVICE)
     return f"{where}: {reason}; {advice}" if where is not None else f"{reason}; {advice}"
+
+
+@contextlib.contextmanager
+def writing(path: str | Path) -> Iterator[None]:
+    """Name `path` in an OSError raised while writing it: a write to an open file (a full disk)
+    names none, and some libraries (pyarrow) give only a message."""
+    try:
+        yield
+    except OSError as error:
+        if error.filename is not None:
+            raise
+        raise OSError(error.errno, error.strerror or str(error), str(path)) from None
 
 
 def read_json(path: str | Path, remedy: str) -> Any:

@@ -10,6 +10,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+from vgmr.errors import writing
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -29,12 +31,22 @@ def git_revision() -> str:
 
 
 def write_json_atomic(path: str | Path, data: Any) -> None:
-    """Write JSON so that a reader sees the old file or the new one, never half of one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile("w", dir=path.parent, suffix=".tmp", delete=False) as handle:
-        json.dump(data, handle, indent=2, sort_keys=True, default=str)
-    os.replace(handle.name, path)
+    """Write JSON so that a reader sees the old file or the new one, never half of one; a
+    failed write (a full disk) leaves no temporary file and names `path`."""
+    path, temporary = Path(path), None
+    with writing(path):
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with tempfile.NamedTemporaryFile("w", dir=path.parent, suffix=".tmp", delete=False) as handle:
+                temporary = Path(handle.name)
+                json.dump(data, handle, indent=2, sort_keys=True, default=str)
+                handle.flush()
+                os.fsync(handle.fileno())
+            os.replace(temporary, path)
+        except OSError:
+            if temporary is not None:
+                temporary.unlink(missing_ok=True)
+            raise
 
 
 def run_info(config: Any, **extra: Any) -> dict[str, Any]:

@@ -159,3 +159,24 @@ def test_damaged_best_weights_of_a_finished_stage_are_an_error_naming_them(tmp_p
     (stage / "best" / "model.safetensors").write_bytes(b"not weights")
     with pytest.raises(InputError, match=rf"{stage / 'best'}: the stage's best weights cannot be loaded"):
         train(Regressor(), stage)
+
+
+def test_a_full_disk_while_checkpointing_names_the_folder_and_the_rerun_resumes(tmp_path):
+    import errno
+
+    from vgmr.errors import InputError
+
+    stage, model = tmp_path / "stage", Regressor()
+    calls = {"n": 0}
+
+    def save_until_the_disk_fills(path):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        model.save(path)
+
+    with pytest.raises(InputError, match=rf"{stage / 'best.tmp'}: the checkpoint cannot be written .*No space left"):
+        fit(model, make_data(), CONFIG, stage, collate, fingerprint="a", save=save_until_the_disk_fills,
+            load=model.load)
+    assert not (stage / "best.tmp").exists() and (stage / "best").is_dir()  # the partial copy is gone
+    assert train(Regressor(), stage).epochs == CONFIG.max_epochs

@@ -22,7 +22,7 @@ from PIL import Image
 
 from vgmr.data.schema import IMAGE_COLUMNS, schema
 from vgmr.data.schema import columns as kind_columns
-from vgmr.errors import InputError
+from vgmr.errors import InputError, writing
 
 
 class DataError(InputError):
@@ -72,8 +72,9 @@ def write_shard(rows: Sequence[dict[str, Any]], path: str | Path, kind: str) -> 
     path.parent.mkdir(parents=True, exist_ok=True)
     temporary = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
-        pq.write_table(table, temporary)
-        os.replace(temporary, path)
+        with writing(path):  # pyarrow's errors name no file
+            pq.write_table(table, temporary)
+            os.replace(temporary, path)
     finally:
         temporary.unlink(missing_ok=True)
     return path

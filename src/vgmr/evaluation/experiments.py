@@ -16,7 +16,7 @@ from pathlib import Path
 import pandas as pd
 
 from vgmr.agents.factory import DYNAMICS, METHODS, USES_DYNAMICS, agent_record, build_agent
-from vgmr.errors import InputError, read_json
+from vgmr.errors import InputError, read_json, writing
 from vgmr.evaluation.episode_files import COLUMNS, has_no_episodes, whole_rows
 from vgmr.evaluation.harness import evaluate
 from vgmr.evaluation.summary import SUMMARY_COLUMNS, summarize
@@ -157,7 +157,8 @@ def record_summary(pipeline: Pipeline, episodes: pd.DataFrame) -> pd.DataFrame:
     the git revision that summarised it. Returns the whole updated summary."""
     summary_path = pipeline.root / "summary.csv"
     summary = _merge_summary(summary_path, summarize(episodes))
-    summary.to_csv(summary_path, index=False)
+    with writing(summary_path):
+        summary.to_csv(summary_path, index=False)
     record_path = summary_path.with_suffix(".json")
     remedy = "delete it: the next summary writes it again, with the runs it then summarises"
     runs = read_json(record_path, remedy)["runs"] if record_path.exists() else {}

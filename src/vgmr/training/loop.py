@@ -15,22 +15,24 @@ skipped.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 from accelerate import Accelerator
+from safetensors import SafetensorError
 from torch.utils.data import DataLoader, Dataset, Subset
 from tqdm.auto import tqdm
 
 from vgmr.config import TrainConfig
-from vgmr.errors import InputError, read_json
+from vgmr.errors import DEFAULT_ADVICE, InputError, read_json, writing
 from vgmr.provenance import run_info, write_json_atomic
 
 
@@ -237,16 +239,30 @@ def _save_state(accelerator: Accelerator, out: Path, progress: dict) -> None:
         return
     tmp = out / "state.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
-    accelerator.save_state(str(tmp))
-    write_json_atomic(tmp / "progress.json", progress)
+    with _checkpointing(tmp):
+        accelerator.save_state(str(tmp))
+        write_json_atomic(tmp / "progress.json", progress)
     _swap_in(tmp, out / "state")
 
 
 def _save_atomic(save: Callable[[Path], None], path: Path) -> None:
     tmp = path.with_name(path.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
-    save(tmp)
+    with _checkpointing(tmp):
+        save(tmp)
     _swap_in(tmp, path)
+
+
+@contextlib.contextmanager
+def _checkpointing(tmp: Path) -> Iterator[None]:
+    """A checkpoint write into `tmp` that fails (a full disk, a read-only folder: torch raises
+    RuntimeError, safetensors its own type) removes the partial copy and is an `InputError` naming it."""
+    try:
+        yield
+    except (OSError, RuntimeError, SafetensorError) as error:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise InputError(f"{tmp}: the checkpoint cannot be written ({type(error).__name__}: {error}); "
+                         f"{DEFAULT_ADVICE} (the stage resumes from its last checkpoint)") from error
 
 
 def _swap_in(tmp: Path, path: Path) -> None:
@@ -261,7 +277,7 @@ def _swap_in(tmp: Path, path: Path) -> None:
 def _write_metrics(path: Path, history: list[dict]) -> None:
     """metrics.csv from the checkpointed history, so that a resumed stage never repeats a row."""
     tmp = path.with_suffix(".tmp")
-    with tmp.open("w", newline="") as handle:
+    with writing(path), tmp.open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=METRICS)
         writer.writeheader()
         writer.writerows(history)

@@ -1,0 +1,133 @@
+"""The command line's faults: each ends in one line naming the path or value, and loses nothing."""
+
+import csv
+import errno
+import os
+import re
+
+import pytest
+
+from vgmr.cli import main
+from vgmr.errors import InputError
+from vgmr.evaluation import episode_files
+
+TINY = ["--scale", "smoke", "--set", "env__max_steps=2"]
+
+
+@pytest.fixture
+def eval_args(tmp_path):
+    """eval_args(*seeds, extra...) -> the argv of `vgmr eval` of the random floor on those seeds."""
+    def build(*seeds, extra=()):
+        seed_file, text = tmp_path / "seeds.txt", "".join(f"{seed}\n" for seed in seeds)
+        if not seed_file.exists() or seed_file.read_text() != text:  # a rerun of the same command leaves it be
+            seed_file.write_text(text)
+        return ["eval", "--method", "random", "--task-seeds", str(seed_file), "--out", str(tmp_path / "ep.csv"),
+                "--results", str(tmp_path / "results"), *TINY, *extra]
+    return build
+
+
+def one_line(raised) -> str:
+    message = str(raised.value.code)
+    assert "\n" not in message and "Traceback" not in message
+    return message
+
+
+def seeds_in(path):
+    return [int(row["task_seed"]) for row in csv.DictReader(path.open())]
+
+
+@pytest.mark.parametrize("seeds, extra, message", [
+    ((), (), "seeds.txt lists no seeds"),
+    ((3, 4, 3), (), r"seeds.txt:3: seed 3 is listed again"),
+    ((3,), ("--configs", "0"), r"--configs 0; allowed: >= 1"),
+    ((3,), ("--set", "planner__num_paths=abc"), r"planner.num_paths='abc'; allowed: an integer"),
+    ((3,), ("--set", "planner__use_trigger=maybe"), r"planner.use_trigger='maybe'; allowed: a boolean"),
+    ((3,), ("--set", "train_vision__batch_size=0"), r"train_vision.batch_size=0; allowed: >= 1"),
+])
+def test_wrong_input_is_one_line_naming_the_value_and_nothing_is_written(tmp_path, eval_args, seeds, extra, message):
+    with pytest.raises(SystemExit) as raised:
+        main(eval_args(*seeds, extra=extra))
+    assert one_line(raised).startswith("vgmr eval: ") and re.search(message, one_line(raised))
+    assert not (tmp_path / "ep.csv").exists()
+
+
+def test_a_seed_file_that_is_a_directory_is_one_line(tmp_path, eval_args):
+    args = eval_args(3)
+    args[args.index("--task-seeds") + 1] = str(tmp_path)
+    with pytest.raises(SystemExit) as raised:
+        main(args)
+    assert f"seed file {tmp_path}: Is a directory" in one_line(raised)
+
+
+def test_a_full_disk_mid_run_is_one_line_and_the_rerun_loses_nothing(tmp_path, eval_args, monkeypatch):
+    real = os.write
+    monkeypatch.setattr(episode_files.os, "write",
+                        lambda fd, data: real(fd, data[: len(data) // 2] if b"random,none,5," in data else data))
+    with pytest.raises(SystemExit) as raised:
+        main(eval_args(4, 5, 6))
+    out = tmp_path / "ep.csv"
+    assert one_line(raised) == f"vgmr eval: {out}: No space left on device; free some disk space and run the same " \
+                               "command again (it resumes)"
+    assert seeds_in(out) == [4]
+    monkeypatch.undo()  # space freed
+    assert main(eval_args(4, 5, 6)) == 0
+    assert seeds_in(out) == [4, 5, 6]
+
+
+def test_a_read_only_folder_is_one_line_and_is_fine_when_everything_is_up_to_date(tmp_path, eval_args, monkeypatch):
+    assert main(eval_args(4)) == 0
+    before = snapshot(tmp_path)
+    real_open = os.open
+
+    def read_only(path, flags, *mode):  # root may write anywhere, so the test refuses writes itself
+        if flags & (os.O_WRONLY | os.O_RDWR):
+            raise PermissionError(errno.EACCES, "Permission denied", str(path))
+        return real_open(path, flags, *mode)
+
+    monkeypatch.setattr(episode_files.os, "open", read_only)
+    assert main(eval_args(4)) == 0  # up to date: nothing to write
+    assert snapshot(tmp_path) == before
+    with pytest.raises(SystemExit) as raised:
+        main(eval_args(4, 5))
+    assert one_line(raised) == f"vgmr eval: {tmp_path / 'ep.csv'}: Permission denied; make it writable (or " \
+                               "readable), or pass another --results / --out"
+
+
+def snapshot(root):
+    """Every file under `root` with its size and modification time: equal snapshots, nothing written."""
+    return {str(p): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(root.rglob("*"))}
+
+
+def test_a_corrupt_run_record_is_one_line_naming_it(tmp_path, eval_args):
+    assert main(eval_args(4)) == 0
+    (tmp_path / "ep.run.json").write_text('{"random/none": {')
+    with pytest.raises(SystemExit) as raised:
+        main(eval_args(4, 5))
+    assert one_line(raised).startswith(f"vgmr eval: {tmp_path / 'ep.run.json'} is not valid JSON (")
+
+
+@pytest.mark.parametrize("error", [
+    InputError("/r/smoke/checkpoints/critic/state: the training state cannot be read; delete it"),
+    OSError(errno.ENOSPC, "No space left on device", "/r/smoke/data/demos/demos/shard-00000.parquet"),
+    IsADirectoryError(errno.EISDIR, "Is a directory", "/r/smoke/checkpoints/critic/done.json"),
+])
+def test_a_stage_that_cannot_read_or_write_a_file_ends_in_one_line_naming_it(tmp_path, monkeypatch, error):
+    from vgmr.training.pipeline import Pipeline
+
+    def fail(self, stage):
+        raise error
+
+    monkeypatch.setattr(Pipeline, "run", fail)
+    with pytest.raises(SystemExit) as raised:
+        main(["train", "critic", "--results", str(tmp_path), *TINY])
+    assert one_line(raised).startswith("vgmr train: /r/smoke/")
+
+
+def test_an_up_to_date_stage_writes_nothing(tmp_path):
+    args = ["train", "demos", "--results", str(tmp_path), "--scale", "smoke", "--set", "data__n_train_tasks=1",
+            "--set", "data__n_configs=1", *[f"--set={name}__image_size=32" for name in ("env", "vlm", "critic",
+                                                                                       "dynamics")]]
+    assert main(args) == 0
+    before = snapshot(tmp_path)
+    assert main(args) == 0
+    assert snapshot(tmp_path) == before
