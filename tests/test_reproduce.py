@@ -29,3 +29,12 @@ def test_step_times_survive_an_interruption_and_add_up_over_calls(tmp_path, monk
     assert [call["seconds"] for call in record["calls"]] == [{"demos": 5.0}, {"demos": 5.0, "pretrain": 5.0}]
     assert all("git_revision" in call for call in record["calls"])
     assert record["total_seconds"] == {"demos": 10.0, "pretrain": 5.0}
+
+
+def test_a_corrupt_record_of_step_times_names_itself(tmp_path):
+    from vgmr.errors import InputError
+
+    path = tmp_path / "reproduce.json"
+    path.write_text('{"calls": [')
+    with pytest.raises(InputError, match=rf"{path} is not valid JSON .*; delete it"):
+        StepTimes(path, "smoke")

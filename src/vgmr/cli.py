@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from vgmr.errors import InputError, explain, read_json
+from vgmr.errors import InputError, in_one_line, read_json
 
 
 def play(args: argparse.Namespace) -> int:
@@ -278,9 +278,4 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        return args.run(args)
-    except InputError as error:
-        raise SystemExit(f"vgmr {args.command}: {error}") from None
-    except OSError as error:  # a read-only folder, a full disk, a directory where a file was expected
-        raise SystemExit(f"vgmr {args.command}: {explain(error)}") from None
+    return in_one_line(f"vgmr {args.command}", lambda: args.run(args))

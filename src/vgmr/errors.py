@@ -1,8 +1,9 @@
 """Errors a person can fix, and reading and writing files so that every failure names its path.
 
 `InputError` is a `ValueError` whose message names the file or value at fault and what to do;
-`vgmr` (`cli.main`) prints it, and any `OSError`, as one line instead of a traceback. This
-module imports nothing from vgmr, so that every layer can raise through it.
+the entry points (`vgmr`, `make reproduce`, the notebook runner) print it, and any `OSError`, as
+one line instead of a traceback (`in_one_line`). This module imports nothing from vgmr, so that
+every layer can raise through it.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import json
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +33,16 @@ ADVICE = {
     errno.ENOENT: "check the path",
 }
 DEFAULT_ADVICE = "check that the disk has space and the folder is writable, then run the same command again"
+
+
+def in_one_line(prog: str, run: Callable[[], int]) -> int:
+    """`run()`, with an `InputError` or an `OSError` turned into a one-line exit naming the path."""
+    try:
+        return run()
+    except InputError as error:
+        raise SystemExit(f"{prog}: {error}") from None
+    except OSError as error:  # a read-only folder, a full disk, a directory where a file was expected
+        raise SystemExit(f"{prog}: {explain(error)}") from None
 
 
 def explain(error: OSError, path: str | Path | None = None) -> str:

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import papermill
 
+from vgmr.errors import in_one_line
+
 NOTEBOOKS = Path(__file__).resolve().parents[2] / "notebooks"
 PIPELINE = "pipeline"
 FIGURES = ("fig3_success_rates", "fig4a_inference_time", "fig4b_aggregation_ablation",
@@ -64,6 +66,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-eval", action="store_true", help="evaluate nothing: plot the episodes already run")
     args = parser.parse_args(argv)
     names = args.only or ([] if args.figures_only else [PIPELINE]) + list(FIGURES)
+    return in_one_line("notebooks", lambda: _run_all(names, args))
+
+
+def _run_all(names: list[str], args: argparse.Namespace) -> int:
     run(names, args.scale, args.results, run_missing=not args.no_eval)
     return 0
 

@@ -13,13 +13,13 @@ keeps the times of every call, and `total_seconds` adds them up per step.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from contextlib import contextmanager
 from pathlib import Path
 
 from vgmr import notebooks
 from vgmr.config import load_config
+from vgmr.errors import in_one_line, read_json
 from vgmr.provenance import stamp, write_json_atomic
 from vgmr.training.pipeline import STAGES, Pipeline
 
@@ -29,7 +29,8 @@ class StepTimes:
 
     def __init__(self, path: Path, scale: str):
         self.path, self.scale = path, scale
-        self.record = json.loads(path.read_text()) if path.exists() else {"calls": []}
+        remedy = "delete it: the next call starts a new record of step times"
+        self.record = read_json(path, remedy) if path.exists() else {"calls": []}
         started = stamp()
         self.call = {"git_revision": started["git_revision"], "started_at": started["written_at"], "seconds": {}}
         self.record["calls"].append(self.call)
@@ -53,15 +54,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scale", default="default")
     parser.add_argument("--results", default="results")
     args = parser.parse_args(argv)
-    pipeline = Pipeline(load_config(args.scale), args.results)
-    times = StepTimes(pipeline.root / "reproduce.json", args.scale)
+    return in_one_line("reproduce", lambda: _reproduce(args.scale, args.results))
+
+
+def _reproduce(scale: str, results: str) -> int:
+    pipeline = Pipeline(load_config(scale), results)
+    times = StepTimes(pipeline.root / "reproduce.json", scale)
     for stage in STAGES:
         with times.measure(stage):
             pipeline.run(stage)
     pipeline.write_record()
     for name in (notebooks.PIPELINE, *notebooks.FIGURES):
         with times.measure(f"notebook {name}"):
-            notebooks.run([name], args.scale, args.results)
+            notebooks.run([name], scale, results)
     return 0
 
 

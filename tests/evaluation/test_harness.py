@@ -212,7 +212,8 @@ def test_workers_end_with_their_killed_parent_and_a_rerun_loses_nothing(tmp_path
     script, out, pids = tmp_path / "run.py", tmp_path / "episodes.csv", tmp_path / "pids"
     script.write_text(KILLED_PARENT)
     pids.mkdir()
-    parent = subprocess.Popen([sys.executable, str(script), str(out), str(pids)], env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    environment = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    parent = subprocess.Popen([sys.executable, str(script), str(out), str(pids)], env=environment)
     deadline = time.monotonic() + 300
     while not all(part_path(out, i).exists() and episodes_in(part_path(out, i)) for i in range(2)):
         assert time.monotonic() < deadline and parent.poll() is None, "the workers wrote no episodes"

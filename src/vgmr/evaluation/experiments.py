@@ -88,6 +88,8 @@ def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequ
     from vgmr.agents.zero_shot import Unavailable
 
     check_runs(runs)
+    run_missing = typed("run_missing", run_missing, bool)  # a notebook parameter: "False" must not run
+    skip_unavailable = typed("skip_unavailable", skip_unavailable, bool)
     paths = []
     for method, dynamics in runs:
         dynamics = dynamics if method in USES_DYNAMICS else "none"
