@@ -9,7 +9,6 @@ At `smoke` the runs are tiny (two eval tasks, short episodes) and the figures go
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 from typing import Any
 

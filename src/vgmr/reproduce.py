@@ -12,13 +12,13 @@ keeps the times of every call, and `total_seconds` adds them up per step.
 
 from __future__ import annotations
 
-import json
 import time
 from contextlib import contextmanager
 from pathlib import Path
 
 from vgmr import notebooks
 from vgmr.config import load_config
+from vgmr.errors import read_json
 from vgmr.provenance import stamp, write_json_atomic
 from vgmr.training.pipeline import STAGES, Pipeline
 
@@ -28,7 +28,8 @@ class StepTimes:
 
     def __init__(self, path: Path, scale: str):
         self.path, self.scale = path, scale
-        self.record = json.loads(path.read_text()) if path.exists() else {"calls": []}
+        remedy = "delete it: the next call starts a new record of step times"
+        self.record = read_json(path, remedy) if path.exists() else {"calls": []}
         started = stamp()
         self.call = {"git_revision": started["git_revision"], "started_at": started["written_at"], "seconds": {}}
         self.record["calls"].append(self.call)

@@ -147,9 +147,9 @@ MODEL_SECTIONS = {"pretrain": "vlm", "posttrain": "vlm", "reflectvlm": "vlm", "c
 
 def agent_record(method: str, dynamics: str, store: CheckpointStore, seed: int = 0) -> dict:
     """What the episodes of `build_agent(method, dynamics, store, seed)` depend on: the config
-    sections it reads (the planner as the method runs it) and the fingerprints of the
-    checkpoints it loads, which hash their training config and data. Episodes with equal
-    records are comparable."""
+    sections it reads (the planner as the method runs it), the fingerprints of the checkpoints
+    it loads, which hash their training config and data, and the digests of their weights,
+    which tell damaged or replaced weights apart. Episodes with equal records are comparable."""
     spec = method_spec(method, dynamics)
     config = store.config.to_dict()
     config["planner"] = dataclasses.asdict(spec.planner_config(store.config.planner))
@@ -161,4 +161,5 @@ def agent_record(method: str, dynamics: str, store: CheckpointStore, seed: int =
         sections.add("zero_shot")
     return {"method": method, "dynamics": dynamics, "seed": seed,
             "config": {name: config[name] for name in sorted(sections)},
-            "models": {stage: store.fingerprint(stage) for stage in stages}}
+            "models": {stage: store.fingerprint(stage) for stage in stages},
+            "weights": {stage: store.weights_digest(stage) for stage in stages}}

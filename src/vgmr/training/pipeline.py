@@ -30,6 +30,7 @@ from vgmr.data import DataError, check_params, collect_demos, collect_rollouts, 
 from vgmr.data.rollouts import PolicyCandidates
 from vgmr.models import Critic, Trigger, VLMPolicy
 from vgmr.models.dynamics import DiffusionDynamics
+from vgmr.errors import read_json
 from vgmr.models.store import CheckpointStore
 from vgmr.provenance import run_info, write_json_atomic
 from vgmr.seeds import load_seeds
@@ -109,13 +110,15 @@ class Pipeline:
         for name in ("demos", "perception", "rollouts", "trigger"):
             manifest = self.data_dir(name) / "manifest.json"
             if manifest.exists():
-                data = json.loads(manifest.read_text())
+                data = read_json(manifest, f"run `vgmr train {name}` again to rewrite it")
                 record[f"data/{name}"] = {k: data.get(k) for k in ("rows", "seconds_this_call", "git_revision")}
         for name in MODEL_STAGES:
             done = self.checkpoint(name) / "done.json"
             if done.exists():
-                info = json.loads(done.read_text())
-                history = json.loads((self.checkpoint(name) / "state" / "progress.json").read_text())["history"]
+                info = read_json(done, f"retrain with `vgmr train {name}`")
+                progress = read_json(self.checkpoint(name) / "state" / "progress.json",
+                                     f"retrain with `vgmr train {name}`")
+                history = progress["history"]
                 record[name] = {"result": info["result"], "n_train": info["n_train"], "n_val": info["n_val"],
                                 "seconds": history[-1]["seconds"] if history else 0.0, "epochs": history,
                                 "git_revision": info["git_revision"]}
