@@ -192,15 +192,25 @@ def validate(args: argparse.Namespace) -> int:
 
 
 def summary(args: argparse.Namespace) -> int:
-    """Summarise every episode CSV of the scale (summary.csv, summary.json) and print it beside the paper."""
-    from vgmr.evaluation.experiments import paper_table, summarize_episodes
+    """Summarise every episode CSV of the scale (summary.csv, summary.json) and print it beside the paper;
+    with --markdown, print the summary.csv already written as a Markdown table (rewrites nothing)."""
+    import pandas as pd
+
+    from vgmr.evaluation.experiments import PAPER, summarize_episodes
+    from vgmr.evaluation.summary import markdown_table
     from vgmr.training.pipeline import Pipeline
 
-    try:
-        table = summarize_episodes(Pipeline(_load_config(args), args.results))
-    except FileNotFoundError as error:
-        raise SystemExit(f"vgmr summary: {error}") from None
-    print(paper_table(table))
+    if args.markdown:
+        path = Path(args.results) / args.scale / "summary.csv"
+        if not path.is_file():
+            raise SystemExit(f"vgmr summary: no {path}; run `vgmr summary --scale {args.scale}` first")
+        table = pd.read_csv(path)
+    else:
+        try:
+            table = summarize_episodes(Pipeline(_load_config(args), args.results))
+        except FileNotFoundError as error:
+            raise SystemExit(f"vgmr summary: {error}") from None
+    print(markdown_table(table, PAPER))
     return 0
 
 
@@ -261,6 +271,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = commands.add_parser("summary", help="summarise results/<scale>/episodes/*.csv into summary.csv; print it "
                             "beside the paper's numbers")
     _common(p)
+    p.add_argument("--markdown", action="store_true",
+                   help="print results/<scale>/summary.csv as a Markdown table beside the paper (summarises nothing)")
     p.set_defaults(run=summary)
     return parser
 

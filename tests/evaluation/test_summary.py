@@ -30,3 +30,34 @@ def test_summary_weights_time_by_steps_and_counts_reflections():
     assert summary.loc["ours", "sec_per_step"] == pytest.approx((10 * 1.0 + 30 * 2.0) / 40)
     assert summary.loc["ours", "reflect_rate"] == pytest.approx(10 / 40)
     assert summary.loc["bc", "reflect_rate"] == 0
+
+
+def test_markdown_table_sets_each_row_beside_the_papers_numbers():
+    from vgmr.evaluation.summary import PaperNumbers, markdown_table
+
+    summary = pd.DataFrame([
+        {"method": "ours", "dynamics": "sim", "n_episodes": 100, "success_rate": 0.32, "ci_low": 0.2367,
+         "ci_high": 0.4166, "sec_per_step": 0.0842, "reflect_rate": 0.0703},
+        {"method": "ours", "dynamics": "diffusion", "n_episodes": 50, "success_rate": 0.0, "ci_low": 0.0,
+         "ci_high": 0.0714, "sec_per_step": 0.5, "reflect_rate": 0.1},
+    ])
+    paper = PaperNumbers({("ours", "sim"): 82.8}, {"ours": 10.8})
+    lines = markdown_table(summary, paper).splitlines()
+    assert lines[0].startswith("| method | dynamics | episodes | success % (95 % CI) | paper % | s / step |")
+    assert lines[2] == "| ours | sim | 100 | 32 (24-42) | 82.8 | 0.084 | — | 0.07 |"  # Fig. 4a timed diffusion
+    assert lines[3] == "| ours | diffusion | 50 | 0 (0-7) | — | 0.500 | 10.8 | 0.10 |"
+
+
+def test_vgmr_summary_markdown_prints_the_written_summary_and_rewrites_nothing(tmp_path, capsys):
+    from vgmr import cli
+
+    with pytest.raises(SystemExit, match="summary.csv"):
+        cli.main(["summary", "--markdown", "--scale", "smoke", "--results", str(tmp_path)])
+    path = tmp_path / "smoke" / "summary.csv"
+    path.parent.mkdir(parents=True)
+    path.write_text("method,dynamics,n_episodes,success_rate,ci_low,ci_high,sec_per_step,reflect_rate\n"
+                    "bc,none,10,0.5,0.2366,0.7634,0.03,0.0\n")
+    before = path.read_text()
+    cli.main(["summary", "--markdown", "--scale", "smoke", "--results", str(tmp_path)])
+    assert "| bc | none | 10 | 50 (24-76) | 47.8 | 0.030 | — | 0.00 |" in capsys.readouterr().out
+    assert path.read_text() == before

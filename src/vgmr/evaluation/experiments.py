@@ -17,7 +17,7 @@ import pandas as pd
 
 from vgmr.agents.catalogue import DYNAMICS, METHODS, agent_record, build_agent, dynamics_kinds
 from vgmr.evaluation.harness import COLUMNS, evaluate, has_no_episodes
-from vgmr.evaluation.summary import SUMMARY_COLUMNS, summarize
+from vgmr.evaluation.summary import SUMMARY_COLUMNS, PaperNumbers, markdown_table, summarize
 from vgmr.provenance import run_info, write_json_atomic
 from vgmr.training.pipeline import Pipeline
 
@@ -31,6 +31,7 @@ PAPER_SUCCESS = {
     ("ours_majority", "diffusion"): 73.8, ("ours_w1", "diffusion"): 80.0,
 }
 PAPER_SECONDS = {"mcts": 391.4, "reflectvlm": 19.6, "ours": 10.8, "ours_always_reflect": 19.1}
+PAPER = PaperNumbers(PAPER_SUCCESS, PAPER_SECONDS)
 
 
 def episodes_path(pipeline: Pipeline, method: str, dynamics: str) -> Path:
@@ -138,17 +139,5 @@ def _merge_summary(path: Path, new: pd.DataFrame) -> pd.DataFrame:
 
 
 def paper_table(summary: pd.DataFrame) -> str:
-    """A summary as a Markdown table beside the paper's numbers (Fig. 3 / 4b success, Fig. 4a
-    seconds per step, which the paper measured with diffusion dynamics); "—" where it has none."""
-    def cell(value: float | None, form: str) -> str:
-        return "—" if value is None else format(value, form)
-
-    lines = ["| method | dynamics | episodes | success % (95 % CI) | paper % | s / step | paper s / step | reflect rate |",
-             "|---|---|---|---|---|---|---|---|"]
-    for row in summary.itertuples(index=False):
-        paper_seconds = PAPER_SECONDS.get(row.method) if row.dynamics in ("diffusion", "none") else None
-        lines.append(
-            f"| {row.method} | {row.dynamics} | {row.n_episodes} | {100 * row.success_rate:.0f} "
-            f"({100 * row.ci_low:.0f}-{100 * row.ci_high:.0f}) | {cell(PAPER_SUCCESS.get((row.method, row.dynamics)), '.1f')} "
-            f"| {row.sec_per_step:.3f} | {cell(paper_seconds, '.1f')} | {row.reflect_rate:.2f} |")
-    return "\n".join(lines)
+    """A summary as a Markdown table beside the paper's numbers (`summary.markdown_table`)."""
+    return markdown_table(summary, PAPER)
