@@ -117,7 +117,7 @@ class DynamicsConfig:
     num_train_timesteps: int = 1000
     """diffusion steps of the DDPM training noise schedule"""
     num_inference_steps: int = 5
-    """DDIM denoising steps per imagined image (default: 5 images as well as 10 at half the cost, README)"""
+    """DDIM denoising steps per imagined image (default: 5 images as well as 10 at half the cost, docs/changelog.md)"""
     prediction_type: str = "epsilon"
     """what the UNet predicts: epsilon (the DDPM noise objective), v_prediction or sample"""
     cond_dropout: float = 0.1
@@ -128,7 +128,7 @@ class DynamicsConfig:
     """InstructPix2Pix only: guidance on the current image"""
     dtype: str = "bfloat16"
     """dtype the UNet samples in: float32, bfloat16 (1.5-2.3x faster on CPUs with AVX-512 BF16 / AMX, the
-    same PSNR, README) or float16 (GPUs); the pipeline trains float32 weights whatever this says"""
+    same PSNR, docs/measurements.md) or float16 (GPUs); the pipeline trains float32 weights whatever this says"""
 
     INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = (
         "num_inference_steps", "guidance_scale", "image_guidance_scale", "dtype")
@@ -186,7 +186,7 @@ class DataConfig:
 
 @dataclass
 class PlannerConfig:
-    """Value-guided multi-path reflection (`vgmr.planner.agent`), sections 3.3-3.5."""
+    """Value-guided multi-path reflection (`vgmr.agents.value_guided`; search and decoding in `vgmr.planner`), sections 3.3-3.5."""
 
     num_paths: int = 4
     """K: imagined futures, one per top-K proposed first action (the beam size)"""
@@ -559,3 +559,54 @@ def _validate_data(config: Config) -> None:
     if data.describe_source == "perception" and (config.vlm.pretrained_dir or config.train_vision.max_epochs == 0):
         raise ValueError("data.describe_source='perception' needs the vision stage's boards; allowed only with "
                          "train_vision.max_epochs > 0 and no vlm.pretrained_dir")
+
+
+def describe_config() -> str:
+    """Every section and field as Markdown (docs/configuration.md): a table per section with the
+    field's value at `default`, at `smoke` and `paper` where their preset differs, and its docstring.
+
+    The docstrings are read from this module's source (the string under each field), so the page
+    cannot drift from the code; a test checks that docs/configuration.md contains this text.
+    """
+    import ast
+    from pathlib import Path
+
+    tree = ast.parse(Path(__file__).read_text(encoding="utf-8"))
+    docs: dict[str, dict[str, str]] = {}
+    for node in tree.body:
+        if isinstance(node, ast.ClassDef):
+            fields, body = {}, node.body
+            for item, after in zip(body, body[1:]):
+                if (isinstance(item, ast.AnnAssign) and isinstance(item.target, ast.Name)
+                        and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)):
+                    fields[item.target.id] = " ".join(str(after.value.value).split())
+            docs[node.name] = fields
+    scales = {name: load_config(name) for name in ("default", "smoke", "paper")}
+
+    def value(config: Config, section: str | None, name: str) -> Any:
+        return getattr(getattr(config, section) if section else config, name)
+
+    def cell(item: Any) -> str:
+        return "`" + json.dumps(item, ensure_ascii=False).replace("|", "\\|") + "`"
+
+    def table(section: str | None, cls: type) -> list[str]:
+        lines = ["| field | default | smoke | paper | meaning |", "|---|---|---|---|---|"]
+        for f in dataclasses.fields(cls):
+            if section is None and f.name not in ("scale", "seed"):
+                continue
+            base = value(scales["default"], section, f.name)
+            others = [value(scales[s], section, f.name) for s in ("smoke", "paper")]
+            shown = ["" if other == base else cell(other) for other in others]
+            doc = docs.get(cls.__name__, {}).get(f.name, "").replace("|", "\\|")
+            lines.append(f"| `{f.name}` | {cell(base)} | {shown[0]} | {shown[1]} | {doc} |")
+        return lines
+
+    out = ["### Top level", "", *table(None, Config)]
+    for f in dataclasses.fields(Config):
+        if f.name in ("scale", "seed"):
+            continue
+        cls = type(getattr(scales["default"], f.name))
+        about = docs["Config"].get(f.name) or (cls.__doc__ or "").strip().splitlines()[0]
+        about = about[:1].upper() + about[1:]
+        out += ["", f"### `{f.name}`", "", about, "", *table(f.name, cls)]
+    return "\n".join(out) + "\n"
