@@ -14,3 +14,28 @@ def test_the_configuration_page_lists_every_field_with_its_docstring():
 
     text = (Path(__file__).parents[1] / "docs" / "configuration.md").read_text()
     assert describe_config() in text, "docs/configuration.md is out of date: regenerate it (see its header)"
+
+
+ROOT = Path(__file__).parents[1]
+TABLE_START = "<!-- results table: vgmr summary --markdown --scale default -->"
+TABLE_END = "<!-- end of results table -->"
+
+
+def test_the_readme_results_table_is_vgmr_summary_markdown_of_the_committed_summary():
+    import pandas as pd
+
+    from vgmr.evaluation.experiments import PAPER
+    from vgmr.evaluation.summary import markdown_table
+
+    text = (ROOT / "README.md").read_text()
+    shown = text.split(TABLE_START, 1)[1].split(TABLE_END, 1)[0].strip()
+    expected = markdown_table(pd.read_csv(ROOT / "results" / "default" / "summary.csv"), PAPER)
+    assert shown == expected, "README's results table is out of date: paste `vgmr summary --markdown --scale default`"
+
+
+def test_the_readme_stays_one_page_and_the_methods_page_lists_every_method():
+    from vgmr.agents.catalogue import METHODS
+
+    assert len((ROOT / "README.md").read_text().splitlines()) <= 250
+    text = (ROOT / "docs" / "planner_and_methods.md").read_text()
+    assert [name for name in METHODS if f"| `{name}` |" not in text] == []

@@ -6,7 +6,7 @@ resuming finished episodes, and plots). Executed notebooks go to
 `results/<scale>/notebooks/`, figures to `figures/`.
 
 Each step's wall time is printed and saved to `results/<scale>/reproduce.json` as soon as
-the step ends, one entry per call: a run that is interrupted and resumed (another session)
+the step ends, one entry per call: a run that is interrupted and resumed
 keeps the times of every call, and `total_seconds` adds them up per step.
 """
 
