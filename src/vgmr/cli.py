@@ -260,11 +260,22 @@ def validate(args: argparse.Namespace) -> int:
 
 
 def summary(args: argparse.Namespace) -> int:
-    """Summarise every episode CSV of the scale (summary.csv, summary.json) and print it beside the paper."""
-    from vgmr.evaluation.experiments import paper_table, summarize_episodes
+    """Summarise every episode CSV of the scale (summary.csv, summary.json) and print it beside the paper;
+    with --markdown, print the summary.csv already written as a Markdown table (rewrites nothing)."""
+    import pandas as pd
+
+    from vgmr.evaluation.experiments import PAPER, summarize_episodes
+    from vgmr.evaluation.summary import markdown_table
     from vgmr.training.pipeline import Pipeline
 
-    print(paper_table(summarize_episodes(Pipeline(_load_config(args), args.results))))
+    if args.markdown:
+        path = Path(args.results) / args.scale / "summary.csv"
+        if not path.is_file():
+            raise SystemExit(f"vgmr summary: no {path}; run `vgmr summary --scale {args.scale}` first")
+        table = pd.read_csv(path)
+    else:
+        table = summarize_episodes(Pipeline(_load_config(args), args.results))
+    print(markdown_table(table, PAPER))
     return 0
 
 
@@ -345,6 +356,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = commands.add_parser("summary", help="summarise results/<scale>/episodes/*.csv into summary.csv; print it "
                             "beside the paper's numbers")
     _common(p)
+    p.add_argument("--markdown", action="store_true",
+                   help="print results/<scale>/summary.csv as a Markdown table beside the paper (summarises nothing)")
     p.set_defaults(run=summary)
     return parser
 
