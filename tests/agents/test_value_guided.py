@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import torch
 
+from vgmr.agents.value_guided import ValueGuidedAgent
 from vgmr.config import PlannerConfig, load_config
-from vgmr.env import AssemblyEnv, State, Task, parse_action
+from vgmr.env import AssemblyEnv, Task, parse_action
 from vgmr.models import Context, Proposal, Trigger, VLMPolicy
 from vgmr.models.dynamics import SimDynamics
-from vgmr.agents.value_guided import ValueGuidedAgent
 
 # Blue rests on red and was left inserted, so it blocks red: the right first move takes
 # blue out; picking red up first gets nowhere (red cannot go in while blue is in).

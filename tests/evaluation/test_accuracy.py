@@ -30,9 +30,9 @@ def test_reflection_accuracy_separates_search_from_decoding():
 
     import pytest
 
+    from vgmr.agents.value_guided import ValueGuidedAgent
     from vgmr.evaluation.accuracy import reflection_accuracy
     from vgmr.models.dynamics import SimDynamics
-    from vgmr.agents.value_guided import ValueGuidedAgent
 
     cfg = load_config("smoke")
     planner = dataclasses.replace(cfg.planner, value="oracle", use_trigger=False)
@@ -86,9 +86,9 @@ def test_ranked_pairs_count_only_pairs_whose_truth_differs():
 def test_feedback_sensitivity_reports_each_feedback_value():
     import dataclasses
 
+    from vgmr.agents.value_guided import ValueGuidedAgent
     from vgmr.evaluation.accuracy import feedback_sensitivity
     from vgmr.models.dynamics import SimDynamics
-    from vgmr.agents.value_guided import ValueGuidedAgent
 
     cfg = load_config("smoke")
     planner = dataclasses.replace(cfg.planner, value="oracle", use_trigger=False)

@@ -9,7 +9,6 @@ from vgmr.models import Critic, Trigger
 from vgmr.models.store import CheckpointStore
 
 
-
 def _train_critic(store: CheckpointStore, seed: int, fingerprint: str) -> Critic:
     """A stand-in for a finished training: weights in best/, done.json written last."""
     critic = Critic(store.config.critic, seed=seed)

@@ -4,11 +4,15 @@ import numpy as np
 import pytest
 import torch
 from transformers import (
-    CLIPImageProcessorPil, CLIPVisionConfig, LlamaConfig, LlavaConfig, LlavaForConditionalGeneration,
+    CLIPImageProcessorPil,
+    CLIPVisionConfig,
+    LlamaConfig,
+    LlavaConfig,
+    LlavaForConditionalGeneration,
 )
 
-from vgmr.env.actions import COLORS, parse_action
 from vgmr.env import Expert, State, Task
+from vgmr.env.actions import COLORS, parse_action
 from vgmr.models import Context, VLMPolicy, describe_scene, render_prompt, verbalize_feedback
 from vgmr.models.tokenizer import build_tokenizer
 

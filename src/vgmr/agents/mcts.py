@@ -16,11 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from vgmr.env import AssemblyEnv, Expert, State, Task
-from vgmr.env.rules import is_success
-from vgmr.models import Context, VLMPolicy
 from vgmr.agents.timing import timed
-from vgmr.env.rules import next_state
+from vgmr.env import AssemblyEnv, Expert, State, Task
+from vgmr.env.rules import is_success, next_state
+from vgmr.models import Context, VLMPolicy
 
 
 @dataclass

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 from typing import Any
 
+from vgmr.agents.timing import timed
 from vgmr.models import Context, VLMPolicy
 from vgmr.models.dynamics import Dynamics, SimDynamics
-from vgmr.agents.timing import timed
 from vgmr.planner.search import imagine_paths
 
 

@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from vgmr.agents.timing import timed
 from vgmr.config import PlannerConfig
 from vgmr.env import ActionParseError, Expert, all_actions, parse_action
 from vgmr.models import Context, Critic, Proposal, Trigger, VLMPolicy
-from vgmr.agents.timing import timed
 from vgmr.models.dynamics import Dynamics, SimDynamics
 from vgmr.planner.decoding import aggregate, decode_aggregated, decode_aggregated_unbatched
 from vgmr.planner.search import ImaginedPath, imagine_paths

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import dataclasses
 
+from vgmr.agents.value_guided import ValueGuidedAgent
 from vgmr.benchmarks.models import median_seconds
 from vgmr.config import load_config
 from vgmr.env import AssemblyEnv, generate_task
 from vgmr.models import Critic, DiffusionDynamics, VLMPolicy
-from vgmr.agents.value_guided import ValueGuidedAgent
 
 
 def run(repeats: int = 3, paths: tuple[int, ...] = (1, 4, 8)) -> list[tuple[str, float, str]]:

@@ -44,7 +44,13 @@ import numpy as np
 from vgmr.data.io import encode_image
 from vgmr.data.shards import Rows, collect_shards
 from vgmr.data.trajectory import (
-    Trajectory, critic_rows, dynamics_rows, episode_rng, run_episode, step_rows, transition_row,
+    Trajectory,
+    critic_rows,
+    dynamics_rows,
+    episode_rng,
+    run_episode,
+    step_rows,
+    transition_row,
 )
 from vgmr.env import Action, AssemblyEnv, State, Task, all_actions, generate_task, parse_action
 from vgmr.env.rules import failed, transition

@@ -11,18 +11,18 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Iterable, Iterator
-from itertools import islice
 from dataclasses import dataclass
+from itertools import islice
 from typing import Any
 
 import numpy as np
 
+from vgmr.agents.value_guided import ValueGuidedAgent
 from vgmr.env import AssemblyEnv, Expert, State, generate_task
 from vgmr.env.rules import next_state
 from vgmr.evaluation.harness import one_step_advantage
 from vgmr.models import Context, VLMPolicy, describe_scene
 from vgmr.models.prompts import SCENE_FIELDS, scene_fields
-from vgmr.agents.value_guided import ValueGuidedAgent
 
 KINDS = ("held", "pick", "unblock")
 

@@ -130,10 +130,15 @@ def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 
     Δd on simulated and imagined futures, at most `reflection_states` states each), and whether its reflect
     prompt reads the feedback ("feedback_sensitivity"); the critic, the trigger and the dynamics
     on their validation splits (at most `limit` rows each)."""
-    from vgmr.evaluation.accuracy import (describe_accuracy, feedback_sensitivity, proposal_accuracy,
-                                          reflection_accuracy, vision_accuracy)
-    from vgmr.models.dynamics import SimDynamics
     from vgmr.agents.value_guided import ValueGuidedAgent
+    from vgmr.evaluation.accuracy import (
+        describe_accuracy,
+        feedback_sensitivity,
+        proposal_accuracy,
+        reflection_accuracy,
+        vision_accuracy,
+    )
+    from vgmr.models.dynamics import SimDynamics
     from vgmr.training import components
 
     cfg = pipeline.config

@@ -21,8 +21,15 @@ from diffusers import DDIMScheduler, UNet2DConditionModel
 from vgmr.config import DynamicsConfig, with_inference_fields
 from vgmr.env.actions import COLORS, all_actions, parse_action
 from vgmr.models.common import (
-    CONFIG_FILE, load_config_section, require_dir, resolve_device, resolve_dtype, save_config, seeded,
-    to_float_images, to_uint8_images,
+    CONFIG_FILE,
+    load_config_section,
+    require_dir,
+    resolve_device,
+    resolve_dtype,
+    save_config,
+    seeded,
+    to_float_images,
+    to_uint8_images,
 )
 
 # Every action over the full palette gets a learned embedding; one more id is the null

@@ -12,7 +12,6 @@ their term is reweighted. The planner exits early when p >= `TriggerConfig.thres
 
 from __future__ import annotations
 
-
 import numpy as np
 import torch
 import torch.nn.functional as F

@@ -21,14 +21,27 @@ from pathlib import Path
 import numpy as np
 import torch
 from transformers import (
-    AutoImageProcessor, AutoTokenizer, CLIPImageProcessorPil, CLIPVisionConfig, CLIPVisionModel, LlamaConfig,
-    LlavaConfig, LlavaForConditionalGeneration,
+    AutoImageProcessor,
+    AutoTokenizer,
+    CLIPImageProcessorPil,
+    CLIPVisionConfig,
+    CLIPVisionModel,
+    LlamaConfig,
+    LlavaConfig,
+    LlavaForConditionalGeneration,
 )
 
 from vgmr.config import VLMConfig
 from vgmr.env.actions import all_actions
-from vgmr.models.common import CONFIG_FILE, require_dir, resolve_device, resolve_dtype, save_config, seeded
-from vgmr.models.common import load_config_section
+from vgmr.models.common import (
+    CONFIG_FILE,
+    load_config_section,
+    require_dir,
+    resolve_device,
+    resolve_dtype,
+    save_config,
+    seeded,
+)
 from vgmr.models.prompts import IMAGE, Context, render_prompt
 from vgmr.models.tokenizer import build_tokenizer
 

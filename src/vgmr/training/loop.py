@@ -35,7 +35,6 @@ from vgmr.config import TrainConfig
 from vgmr.errors import DEFAULT_ADVICE, InputError, read_json, writing
 from vgmr.provenance import run_info, write_json_atomic
 
-
 METRICS = ["epoch", "train_loss", "val_loss", "best_val_loss", "seconds"]
 """columns of metrics.csv, in order (the checkpointed history is JSON with sorted keys)"""
 

@@ -28,9 +28,9 @@ from torch.utils.data import ConcatDataset, Dataset
 from vgmr.config import Config, training_fields
 from vgmr.data import DataError, check_params, collect_demos, collect_rollouts, load_manifest
 from vgmr.data.rollouts import PolicyCandidates
+from vgmr.errors import read_json
 from vgmr.models import Critic, Trigger, VLMPolicy
 from vgmr.models.dynamics import DiffusionDynamics
-from vgmr.errors import read_json
 from vgmr.models.store import CheckpointStore
 from vgmr.provenance import run_info, write_json_atomic
 from vgmr.seeds import load_seeds
