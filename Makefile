@@ -24,8 +24,11 @@ $(STAMP): environment.lock pyproject.toml
 
 # The test suite, then `make reproduce` at smoke scale (every notebook through papermill).
 test: $(STAMP)
+	$(BIN)/ruff check src tests notebooks
 	$(BIN)/python -m pytest -q
 	$(MAKE) smoke
+	@echo "status of the committed default results (informative: a recipe change lands before its retraining):"
+	-$(BIN)/vgmr status --scale default
 
 # `make reproduce` at smoke: a tiny trained pipeline, then every notebook with tiny evaluations,
 # under results/smoke/ (figures too), so that CI runs the very path `make reproduce` takes.

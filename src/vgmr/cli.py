@@ -190,6 +190,17 @@ def bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def status(args: argparse.Namespace) -> int:
+    """Whether each model and each episode file of --scale matches the code and config; 1 when anything is stale."""
+    from vgmr.evaluation.status import report
+    from vgmr.models.store import CheckpointStore
+
+    config = _load_config(args)
+    text, current = report(CheckpointStore(config, args.results), Path(args.results) / config.scale / "episodes")
+    print(text)
+    return 0 if current else 1
+
+
 def ship(args: argparse.Namespace) -> int:
     """Copy finished trained models into checkpoints/<scale>/, the models a fresh clone runs from."""
     from vgmr.models.store import CheckpointStore
@@ -330,6 +341,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = commands.add_parser("bench", help="speed and memory benchmarks (make bench)")
     p.add_argument("suites", nargs="*", help="env, models, planner, training (default: all)")
     p.set_defaults(run=bench)
+    p = commands.add_parser("status", help="which models and episode files of a scale are current (exit 1: stale)")
+    _common(p)
+    p.set_defaults(run=status)
     p = commands.add_parser("ship", help="copy finished trained models into checkpoints/<scale>/ (what a clone runs from)")
     p.add_argument("stage", help="vision, pretrain, posttrain, reflectvlm, critic, trigger, dynamics or all")
     _common(p)

@@ -1,0 +1,110 @@
+"""`vgmr status`: which models and episode files of a scale are current, and which are stale.
+
+A training stage is current when its checkpoint (trained, else shipped) was trained with the
+config sections that stage reads as they are now, and every stage it depends on is current.
+An episode file is current when its run record equals the record its method would be run
+with now (`agent_record`: config sections, checkpoint fingerprints, weight digests). The
+check needs no datasets, so a fresh clone can tell whether its shipped models and committed
+episodes match the code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+from vgmr.agents.catalogue import METHODS, agent_record
+from vgmr.config import Config
+from vgmr.errors import InputError, read_json
+from vgmr.evaluation.harness import record_path
+from vgmr.models.store import CheckpointStore
+
+# What each trained stage's fingerprint reads: config sections or fields (model sections by
+# their training fields), and the stages whose outputs it trains on. The data fields are
+# those of the collections it trains on (demos, the vision stage's boards, the rollouts).
+_ENV = ("env.level", "env.image_size", "env.max_steps")
+_DEMOS = tuple(f"data.{name}" for name in (
+    "n_train_tasks", "n_configs", "history_len", "horizon", "shard_size", "demo_failure_rate", "branch_rate",
+    "branch_failure_rate", "demo_noise_rate", "demo_retry_rate"))
+_PERCEPTION = tuple(f"data.{name}" for name in ("n_perception_tasks", "history_len", "horizon", "shard_size",
+                                                 "demo_noise_rate"))
+_DESCRIBE = ("data.describe_rate", "data.describe_source", *_PERCEPTION)
+_ROLLOUTS = (*_DEMOS, *tuple(f"data.{name}" for name in (
+    "n_rollout_tasks", "n_rollout_configs", "p_learner", "plan_noise_rate")), "planner.num_paths")
+STAGE_INPUTS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "vision": ((*_ENV, *_PERCEPTION, "vlm", "train_vision"), ()),
+    "pretrain": ((*_ENV, *_DEMOS, *_DESCRIBE, "vlm", "train_policy"), ("vision",)),
+    "posttrain": ((*_ENV, *_ROLLOUTS, *_DESCRIBE, "data.replay_rate", "vlm", "train_posttrain"), ("pretrain",)),
+    "reflectvlm": ((*_ENV, *_ROLLOUTS, *_DESCRIBE, "data.replay_rate", "vlm", "train_posttrain"), ("pretrain",)),
+    "critic": ((*_ENV, *_ROLLOUTS, "critic", "train_critic"), ("pretrain",)),
+    "trigger": ((*_ENV, *_ROLLOUTS, "trigger", "train_trigger"), ("posttrain",)),
+    "dynamics": ((*_ENV, *_ROLLOUTS, "dynamics", "train_dynamics"), ("pretrain",)),
+}
+
+
+def _reads(config: dict[str, Any], name: str) -> Any:
+    """What a stage reads of `name` ("section" or "section.field"): a model section without
+    its inference fields, which change how a model is used and not its weights."""
+    section, _, field = name.partition(".")
+    values = config.get(section)
+    if not isinstance(values, dict) or field:
+        return values.get(field) if isinstance(values, dict) else values
+    skip = getattr(SECTION_CLASSES.get(section), "INFERENCE_FIELDS", ())
+    return {key: value for key, value in values.items() if key not in skip}
+
+
+SECTION_CLASSES = {f.name: f.default_factory for f in dataclasses.fields(Config)
+                   if f.default_factory is not dataclasses.MISSING}
+
+
+def stage_status(store: CheckpointStore) -> dict[str, str]:
+    """{stage: "current", "current (shipped)", "stale: <why>" or "missing"} for every trained stage."""
+    now = store.config.to_dict()
+    status: dict[str, str] = {}
+    for stage, (reads, upstream) in STAGE_INPUTS.items():
+        try:
+            trained_with = store.record(stage).get("config", {})
+        except FileNotFoundError:
+            status[stage] = "missing"
+            continue
+        changed = [name for name in (*reads, "seed") if _reads(trained_with, name) != _reads(now, name)]
+        stale_inputs = [name for name in upstream if not status[name].startswith("current")]
+        why = ([f"config {', '.join(changed)} changed"] if changed else []) + \
+              ([f"{', '.join(stale_inputs)} not current"] if stale_inputs else [])
+        if why:
+            status[stage] = "stale: " + "; ".join(why)
+        else:
+            status[stage] = "current (shipped)" if store.is_shipped(stage) else "current"
+    return status
+
+
+def episode_status(store: CheckpointStore, episodes: Path) -> dict[str, str]:
+    """{episode file name: "current" | "stale: <why>"} for every `<method>_<dynamics>.csv` in `episodes`."""
+    status = {}
+    for csv in sorted(episodes.glob("*.csv")):
+        method, _, dynamics = csv.stem.rpartition("_")
+        if method not in METHODS:
+            status[csv.name] = f"stale: {method!r} is no method of the catalogue"
+            continue
+        try:
+            kept = read_json(record_path(csv), "run the method again to record it")[f"{method}/{dynamics}"]["record"]
+            now = agent_record(method, dynamics, store, seed=store.config.seed)
+        except (InputError, KeyError, FileNotFoundError, ValueError) as error:
+            status[csv.name] = f"stale: {error}"
+            continue
+        changed = [key for key in ("config", "models", "weights", "seed") if kept.get(key) != now.get(key)]
+        status[csv.name] = f"stale: {', '.join(changed)} changed" if changed else "current"
+    return status
+
+
+def report(store: CheckpointStore, episodes: Path) -> tuple[str, bool]:
+    """The status as text, and whether everything is current."""
+    stages, files = stage_status(store), episode_status(store, episodes)
+    lines = [f"models of {store.config.scale} (trained under {store.trained_root}, else shipped under "
+             f"{store.shipped_root}):"]
+    lines += [f"  {stage:<11} {value}" for stage, value in stages.items()]
+    lines += [f"episodes in {episodes}:"]
+    lines += [f"  {name:<40} {value}" for name, value in files.items()] or ["  none"]
+    current = all(v.startswith("current") for v in (*stages.values(), *files.values()))
+    return "\n".join(lines), current

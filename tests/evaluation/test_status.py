@@ -1,0 +1,55 @@
+"""`vgmr status`: models and episode files against the config and models they would run with now."""
+
+import json
+
+from vgmr.agents.catalogue import agent_record
+from vgmr.config import load_config
+from vgmr.evaluation.harness import record_path
+from vgmr.evaluation.status import episode_status, report, stage_status
+from vgmr.models.store import CheckpointStore
+
+
+def _finished(store: CheckpointStore, stage: str, trained_config) -> None:
+    """A stage's done.json as training writes it: its fingerprint and the config it ran with."""
+    out = store.trained_dir(stage)
+    out.mkdir(parents=True)
+    (out / "done.json").write_text(json.dumps({"fingerprint": stage, "config": trained_config.to_dict()}))
+
+
+def test_a_stage_is_stale_when_a_section_it_reads_or_a_stage_below_it_changed(tmp_path):
+    config = load_config("smoke")
+    store = CheckpointStore(config, tmp_path / "results", shipped=tmp_path / "shipped")
+    for stage in ("vision", "pretrain", "critic", "trigger"):
+        _finished(store, stage, config)
+    _finished(store, "dynamics", load_config("smoke", train_dynamics__lr=1e-3))
+    status = stage_status(store)
+    assert status["vision"] == status["pretrain"] == status["critic"] == "current"
+    assert status["dynamics"] == "stale: config train_dynamics changed"
+    assert status["posttrain"] == "missing" and status["trigger"] == "stale: posttrain not current"
+
+    # an inference field (the trigger's threshold) or a section the stage does not read changes nothing
+    results, shipped = tmp_path / "results", tmp_path / "shipped"
+    retuned_config = load_config("smoke", trigger__threshold=0.9, planner__sigma=2.0)
+    retuned = CheckpointStore(retuned_config, results, shipped=shipped)
+    assert stage_status(retuned)["critic"] == "current"
+    horizon = CheckpointStore(load_config("smoke", data__horizon=3, planner__horizon=3), results, shipped=shipped)
+    assert stage_status(horizon)["vision"].startswith("stale: config data.horizon")
+    assert stage_status(horizon)["pretrain"].endswith("vision not current")
+
+
+def test_an_episode_file_is_current_only_with_the_record_it_would_run_with(tmp_path):
+    config = load_config("smoke")
+    store = CheckpointStore(config, tmp_path / "results", shipped=tmp_path / "shipped")
+    episodes = tmp_path / "results" / "smoke" / "episodes"
+    episodes.mkdir(parents=True)
+    out = episodes / "random_none.csv"
+    out.write_text("method\n")
+    record = agent_record("random", "none", store)
+    record_path(out).write_text(json.dumps({"random/none": {"record": record}}))
+    assert episode_status(store, episodes) == {"random_none.csv": "current"}
+    longer = CheckpointStore(load_config("smoke", env__max_steps=7), tmp_path / "results", shipped=tmp_path / "shipped")
+    assert episode_status(longer, episodes) == {"random_none.csv": "stale: config changed"}
+    (episodes / "bc_none.csv").write_text("method\n")  # no record, no model
+    assert episode_status(store, episodes)["bc_none.csv"].startswith("stale:")
+    text, current = report(store, episodes)
+    assert not current and "random_none.csv" in text and "missing" in text
