@@ -15,14 +15,19 @@ from vgmr.errors import writing
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
+# What a run writes: changes there are its outputs, not changes to the code that made them.
+OUTPUTS = ("results", "figures", "checkpoints")
+
+
 def git_revision() -> str:
-    """The commit of the working tree, with "+dirty" when it has uncommitted changes."""
+    """The commit of the working tree, with "+dirty" when its code has uncommitted changes (files
+    under `OUTPUTS` do not count: a run that rewrites a committed record stays on its revision)."""
     try:
         commit = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True, check=True
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", *(f":!{out}" for out in OUTPUTS)],
             cwd=REPO_ROOT, capture_output=True, text=True, check=True,
         ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
