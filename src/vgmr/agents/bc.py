@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Any
 
+from vgmr.config import VLMConfig
 from vgmr.models import Context, VLMPolicy
 
 
@@ -13,6 +15,11 @@ class BCAgent:
 
     def __init__(self, policy: VLMPolicy):
         self.policy = policy
+
+    @classmethod
+    def from_pretrained(cls, path: str | Path, config: VLMConfig) -> BCAgent:
+        """BC with the policy saved in `path` (a checkpoint's `best/`), e.g. a probe's scratch model."""
+        return cls(VLMPolicy.from_pretrained(path, config=config))
 
     def act(self, obs: dict[str, Any], history: list[str]) -> tuple[str, dict[str, Any]]:
         start = time.perf_counter()

@@ -9,7 +9,7 @@ checkpoints are untouched). Then reports proposal accuracy on the held-out exper
 tuning tasks. `--tower DIR` starts the pre-training from a vision tower saved there
 (a `CLIPVisionModel` directory, as the vision stage writes one).
 
-    python results/default/probes/pretrain_variant.py --name patch12 --set vlm__patch_size=12
+    python experiments/pretrain_variant/run.py --name patch12 --set vlm__patch_size=12
 """
 
 import argparse
@@ -17,8 +17,7 @@ import json
 from functools import partial
 from pathlib import Path
 
-from oversample_unblocking import bc_agent
-
+from vgmr.agents import BCAgent
 from vgmr.config import load_config, parse_override
 from vgmr.evaluation.accuracy import proposal_accuracy
 from vgmr.evaluation.harness import evaluate
@@ -52,10 +51,10 @@ def main() -> None:
                             (args.name, checkpoint / "best", cfg.vlm)):
         metrics[name] = proposal_accuracy(VLMPolicy.from_pretrained(path, config=vlm), heldout, 1,
                                           cfg.env.level, cfg.env.image_size)
-        evaluate(partial(bc_agent, path, vlm), "bc", "none", load_seeds("seeds/tuning.txt"), 1,
+        evaluate(partial(BCAgent.from_pretrained, path, vlm), "bc", "none", load_seeds("seeds/tuning.txt"), 1,
                  out / f"bc_{name}.csv", cfg.env, processes=2)
-    write_json_atomic(out / "metrics.json", run_info(cfg, overrides=overrides, tower=args.tower, rows=len(dataset), fit=str(result),
-                                                     accuracy=metrics))
+    record = run_info(cfg, overrides=overrides, tower=args.tower, rows=len(dataset), fit=str(result), accuracy=metrics)
+    write_json_atomic(out / "metrics.json", record)
     print(json.dumps(metrics, indent=1))
 
 

@@ -7,7 +7,7 @@ the distance to the goal. Then it prints, over the failed episodes, the first st
 not optimal: its kind, what the action did, and whether the episode ever got back to the
 distance it had there.
 
-    python results/default/probes/trace_failures.py [--policy NAME] [--checkpoint DIR]
+    python experiments/trace_failures/run.py [--policy NAME] [--checkpoint DIR]
 """
 
 import argparse
@@ -102,7 +102,8 @@ def summarise(rows: list[dict]) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--policy", default="tower_stage", help=f"names the output CSV; {sorted(POLICIES)} need no --checkpoint")
+    parser.add_argument("--policy", default="tower_stage",
+                        help=f"names the output CSV; {sorted(POLICIES)} need no --checkpoint")
     parser.add_argument("--checkpoint", default="", help="the pre-trained policy's directory")
     args = parser.parse_args()
     cfg = load_config("default")

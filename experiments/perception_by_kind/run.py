@@ -1,6 +1,6 @@
 """What the `default` pre-trained policy perceives and gets wrong, per decision kind.
 
-    python results/default/probes/perception_by_kind.py [--policy pretrain | --checkpoint DIR]
+    python experiments/perception_by_kind/run.py [--policy pretrain | --checkpoint DIR]
 
 On the expert states of the held-out tasks (`seeds/heldout.txt`, configuration 0), as
 `vgmr validate` walks them: how often the policy's description names the blocking pieces

@@ -8,7 +8,7 @@ untouched). Then reports proposal accuracy on the held-out expert states (as `vg
 and evaluates it as `bc` on the tuning tasks. The repeated rows can fall in the validation
 split too, so its validation loss is not comparable with the stage's.
 
-    python results/default/probes/oversample_unblocking.py --repeat 4
+    python experiments/oversample_unblocking/run.py --repeat 4
 """
 
 import argparse
@@ -39,10 +39,6 @@ def unblocking_rows(demos: Path) -> list[int]:
     return [i for i, kind in enumerate(kinds) if kind == "unblock"]
 
 
-def bc_agent(path: Path, config) -> BCAgent:
-    return BCAgent(VLMPolicy.from_pretrained(path, config=config))
-
-
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeat", type=int, default=4)
@@ -64,7 +60,7 @@ def main() -> None:
     for name, path in (("pretrain", pipeline.checkpoint("pretrain") / "best"), ("oversampled", checkpoint / "best")):
         metrics[name] = proposal_accuracy(VLMPolicy.from_pretrained(path, config=cfg.vlm), heldout, 1,
                                           cfg.env.level, cfg.env.image_size)
-        evaluate(partial(bc_agent, path, cfg.vlm), "bc", "none", load_seeds("seeds/tuning.txt"), 1,
+        evaluate(partial(BCAgent.from_pretrained, path, cfg.vlm), "bc", "none", load_seeds("seeds/tuning.txt"), 1,
                  out / f"bc_{name}.csv", cfg.env, processes=2)
     write_json_atomic(out / "metrics.json", run_info(cfg, repeat=args.repeat, unblocking_rows=len(unblock),
                                                      rows=len(dataset), fit=str(result), accuracy=metrics))

@@ -8,7 +8,7 @@ instead of repeating it. It is not a method of the paper; it measures what the l
 Evaluated like `bc` on the 100 tuning tasks (configuration 0, 50 steps) for the `default`
 pre-trained policy and for the one pre-trained from the vision stage's tower.
 
-    python results/default/probes/no_repeat.py
+    python experiments/no_repeat/run.py
 """
 
 import time
