@@ -148,7 +148,8 @@ def test_every_bound_rejects_a_value_out_of_range_naming_the_field(key):
 
 
 def test_the_vision_stage_may_be_skipped_and_the_others_may_not():
-    assert load_config("default", train_vision__max_epochs=0, data__describe_source="demos").train_vision.max_epochs == 0
+    skipped = load_config("default", train_vision__max_epochs=0, data__describe_source="demos")
+    assert skipped.train_vision.max_epochs == 0
     with pytest.raises(ValueError, match=r"train_policy.max_epochs=0; allowed: >= 1"):
         load_config("default", train_policy__max_epochs=0)
     with pytest.raises(ValueError, match=r"train_vision.batch_size=0; allowed: >= 1"):

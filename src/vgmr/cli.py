@@ -27,7 +27,8 @@ def play(args: argparse.Namespace) -> int:
     obs, info = env.reset(seed=args.seed)
     Image.fromarray(obs["goal_image"]).save(out / "goal.png")
     frames, expert = [obs["image"]], Expert(task)
-    print(f"task seed {args.seed} ({args.level}, config {args.config}): {len(task.pieces)} pieces, distance {info['distance']}")
+    print(f"task seed {args.seed} ({args.level}, config {args.config}): "
+          f"{len(task.pieces)} pieces, distance {info['distance']}")
     done = False
     while not done:
         action = expert.act(env.get_state())
@@ -307,7 +308,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-shards", type=int, default=None, help="stop after this many new shards (resume later)")
     p.set_defaults(run=collect)
     p = commands.add_parser("train", help="make training stages up to date under results/<scale>/ (resumes)")
-    p.add_argument("stage", help="demos, vision, pretrain, rollouts, posttrain, reflectvlm, critic, trigger, dynamics or all")
+    p.add_argument("stage",
+                   help="demos, vision, pretrain, rollouts, posttrain, reflectvlm, critic, trigger, dynamics or all")
     _common(p)
     p.set_defaults(run=train)
     p = commands.add_parser("reproduce", help="data, training, evaluation and every figure (each step resumes)")
@@ -330,7 +332,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = commands.add_parser("bench", help="speed and memory benchmarks (make bench)")
     p.add_argument("suites", nargs="*", help="env, models, planner, training (default: all)")
     p.set_defaults(run=bench)
-    p = commands.add_parser("ship", help="copy finished trained models into checkpoints/<scale>/ (what a clone runs from)")
+    p = commands.add_parser("ship",
+                            help="copy finished trained models into checkpoints/<scale>/ (what a clone runs from)")
     p.add_argument("stage", help="vision, pretrain, posttrain, reflectvlm, critic, trigger, dynamics or all")
     _common(p)
     p.set_defaults(run=ship)

@@ -97,7 +97,8 @@ class TriggerConfig:
     hidden_size: int = 64
     """hidden units of the two-layer MLP (the paper: 64)"""
     positive_weight: float = 1.0
-    """w*alpha_3 of eq. 6: weight of the positive (proposal = expert) term of the BCE; < 1 down-weights the majority class"""
+    """w*alpha_3 of eq. 6: weight of the positive (proposal = expert) term of the BCE; < 1 down-weights the
+    majority class"""
     threshold: float = 0.5
     """confidence at or above which the planner exits early with the proposal; at `default`, the most successful
     threshold whose time per step stays within 0.6x ReflectVLM's on the tuning tasks (results/default/tuning/)"""
@@ -152,20 +153,24 @@ class DataConfig:
     demo_failure_rate: float = 0.0
     """epsilon while the expert demonstrates; 0 keeps the demonstrations clean"""
     demo_noise_rate: float = 0.25
-    """per demo step, probability of executing a non-expert action instead (DART); every row keeps the expert's label (paper: 0)"""
+    """per demo step, probability of executing a non-expert action instead (DART); every row keeps the expert's
+    label (paper: 0)"""
     demo_retry_rate: float = 0.25
     """per demo step, probability that the demonstrator, holding a piece the expert would not insert now, tries to
     insert it (the cloned policy's commonest closed-loop mistake); rows keep the expert's label (paper: 0)"""
     branch_rate: float = 0.25
-    """per demo step, probability of one extra non-executed transition (a non-expert or invalid action) for the dynamics data"""
+    """per demo step, probability of one extra non-executed transition (a non-expert or invalid action) for the
+    dynamics data"""
     branch_failure_rate: float = 0.1
     """probability that a valid branch action fails, so the dynamics data shows failures"""
     history_len: int = 8
     """executed actions stored with each row (at least vlm.history_len, which the prompt shows)"""
     horizon: int = 3
-    """H: steps of the executed plan a_{t:t+H-1} and of Δd^(H) = d(s_t) - d(s_{t+H}) (paper: 5); equal to planner.horizon"""
+    """H: steps of the executed plan a_{t:t+H-1} and of Δd^(H) = d(s_t) - d(s_{t+H}) (paper: 5); equal to
+    planner.horizon"""
     p_learner: float = 0.5
-    """p of Algorithm 1: probability of executing the learner's action rather than the expert's (not given in the paper)"""
+    """p of Algorithm 1: probability of executing the learner's action rather than the expert's (not given in
+    the paper)"""
     describe_rate: float = 0.5
     """share of the rows of describe_source that also train the VLM to describe its images (off-board pieces, piece in
     hand, goal order); 0: none"""
@@ -189,14 +194,16 @@ class DataConfig:
 
 @dataclass
 class PlannerConfig:
-    """Value-guided multi-path reflection (`vgmr.agents.value_guided`; search and decoding in `vgmr.planner`), sections 3.3-3.5."""
+    """Value-guided multi-path reflection (`vgmr.agents.value_guided`; search and decoding in `vgmr.planner`),
+    sections 3.3-3.5."""
 
     num_paths: int = 4
     """K: imagined futures, one per top-K proposed first action (the beam size)"""
     beam_width: int = 2
     """W: continuations each path proposes at every later depth; the K best of the K x W survive"""
     horizon: int = 3
-    """H: imagined steps per path (the paper: 5); equal to data.horizon, the H of the feedback the policy was trained on"""
+    """H: imagined steps per path (the paper: 5); equal to data.horizon, the H of the feedback the policy was
+    trained on"""
     n_base: int = 1
     """N: top paths by Δd that form the base set of the aggregation"""
     sigma: float = 1.0
@@ -486,7 +493,8 @@ def describe_config() -> str:
         if f.name in ("scale", "seed"):
             continue
         cls = type(getattr(scales["default"], f.name))
-        about = docs["Config"].get(f.name) or (cls.__doc__ or "").strip().splitlines()[0]
+        summary = (cls.__doc__ or "").strip().split("\n\n")[0]  # its first paragraph, which may wrap
+        about = docs["Config"].get(f.name) or " ".join(summary.split())
         about = about[:1].upper() + about[1:]
         out += ["", f"### `{f.name}`", "", about, "", *table(f.name, cls)]
     return "\n".join(out) + "\n"

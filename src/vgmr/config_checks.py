@@ -36,7 +36,8 @@ def _at_least(low: float) -> Bound:
 def _rate(low_open: bool = False, high_open: bool = False) -> Bound:
     """A share in [0, 1], with either end open."""
     low, high = ("<" if low_open else "<="), ("<" if high_open else "<=")
-    return (lambda v: (v > 0 if low_open else v >= 0) and (v < 1 if high_open else v <= 1)), f"0 {low} {{name}} {high} 1"
+    return ((lambda v: (v > 0 if low_open else v >= 0) and (v < 1 if high_open else v <= 1)),
+            f"0 {low} {{name}} {high} 1")
 
 
 def _one_of(options: tuple[str, ...]) -> Bound:

@@ -37,7 +37,8 @@ def run(names: list[str], scale: str, results: str = "results", figures: str | N
         declared = _parameter_names(source)
         unknown = sorted(set(parameters or {}) - declared)
         if unknown:
-            raise ValueError(f"notebook {name} has no parameter {', '.join(unknown)}; allowed: {', '.join(sorted(declared))}")
+            raise ValueError(f"notebook {name} has no parameter {', '.join(unknown)}; "
+                             f"allowed: {', '.join(sorted(declared))}")
         wanted = {"scale": scale, "results": results, "figures": figures, "run_missing": run_missing,
                   **(SMOKE if scale == "smoke" else {})}
         params = {**{k: v for k, v in wanted.items() if k in declared}, **(parameters or {})}

@@ -142,6 +142,7 @@ def test_one_by_one_gives_the_same_step_as_batched(setting, aggregation):
     policy, env, obs = setting
     config = PlannerConfig(**{**ORACLE.__dict__, "horizon": 2, "beam_width": 2, "aggregation": aggregation})
     batched = ValueGuidedAgent(policy, SimDynamics(env), config).act(obs, [])
-    single = ValueGuidedAgent(policy, SimDynamics(env), PlannerConfig(**{**config.__dict__, "batched": False})).act(obs, [])
+    one_by_one = PlannerConfig(**{**config.__dict__, "batched": False})
+    single = ValueGuidedAgent(policy, SimDynamics(env), one_by_one).act(obs, [])
     assert single[0] == batched[0]
     assert single[1]["plans"] == batched[1]["plans"] and single[1]["advantages"] == batched[1]["advantages"]

@@ -39,7 +39,7 @@ def test_every_row_is_labelled_by_the_expert(demos):
 
 def test_episodes_are_whole_expert_plans_with_their_history(demos):
     out, _ = demos
-    for (seed, config), episode in _frames(out, "demos").groupby(["task_seed", "config"]):
+    for _, episode in _frames(out, "demos").groupby(["task_seed", "config"]):
         task = Task.from_json(episode.task.iloc[0])
         plan = Expert(task).plan(State.initial(task))
         assert list(episode.step) == list(range(len(plan)))
@@ -53,7 +53,7 @@ def test_noisy_demos_execute_mistakes_and_label_the_expert_at_every_state(tmp_pa
     collect_demos(out_dir=tmp_path, **{**ARGS, "noise_rate": 0.4})
     rows = _frames(tmp_path, "demos")
     assert (rows.action != rows.expert_action).any()
-    for (seed, config), episode in rows.groupby(["task_seed", "config"]):
+    for _, episode in rows.groupby(["task_seed", "config"]):
         task = Task.from_json(episode.task.iloc[0])
         expert, state = Expert(task), State.initial(task)
         for t, row in enumerate(episode.itertuples()):
@@ -161,5 +161,6 @@ def test_stored_images_are_the_rendered_states(demos):
     np.testing.assert_array_equal(row["image"], env.render_state(State.from_dict(json.loads(row["state"]))))
     obs, _ = env.reset()
     np.testing.assert_array_equal(row["goal_image"], obs["goal_image"])
-    assert decode_image(read_dataset(out / "demos", "demos", columns=["image"]).column(0)[0].as_py()).shape == (32, 32, 3)
+    stored = read_dataset(out / "demos", "demos", columns=["image"]).column(0)[0].as_py()
+    assert decode_image(stored).shape == (32, 32, 3)
     env.close()

@@ -114,7 +114,8 @@ def test_critic_and_dynamics_rows_match_the_trajectory(rollouts):
     env = AssemblyEnv(Task.from_json(rows[first]["task"]), image_size=32)
     for index in searched.index[searched.task == searched.task[first]][::5]:  # the plan's end state, rendered
         row = rows[index]
-        np.testing.assert_array_equal(row["future_image"], env.render_state(State.from_dict(json.loads(row["future_state"]))))
+        future = State.from_dict(json.loads(row["future_state"]))
+        np.testing.assert_array_equal(row["future_image"], env.render_state(future))
     env.close()
 
 

@@ -44,7 +44,8 @@ def test_insert_needs_all_ancestors_in_and_no_descendant_in():
 
 
 def test_an_inserted_piece_is_held_in_place_by_any_inserted_descendant():
-    state = State.from_dict({"pieces": {"red": "inserted", "blue": "upright", "green": "inserted", "yellow": "inserted"}, "held": None})
+    state = State.from_dict(
+        {"pieces": {"red": "inserted", "blue": "upright", "green": "inserted", "yellow": "inserted"}, "held": None})
     same, error = step(state, "pick up red")
     assert same == state and "green holds it in place" in error
     out, error = step(state, "pick up green")
@@ -52,7 +53,8 @@ def test_an_inserted_piece_is_held_in_place_by_any_inserted_descendant():
 
 
 def test_lying_piece_must_be_reoriented_before_insert():
-    state = State.from_dict({"pieces": {"red": "inserted", "blue": "lying", "green": "upright", "yellow": "inserted"}, "held": "blue"})
+    state = State.from_dict(
+        {"pieces": {"red": "inserted", "blue": "lying", "green": "upright", "yellow": "inserted"}, "held": "blue"})
     _, error = step(state, "insert blue")
     assert "reorient it first" in error
 
@@ -65,12 +67,14 @@ def test_done_is_invalid_until_assembled():
 
 
 def test_failed_insert_drops_the_piece_lying_and_other_failures_change_nothing():
-    state = State.from_dict({"pieces": {"red": "upright", "blue": "lying", "green": "upright", "yellow": "inserted"}, "held": "red"})
+    state = State.from_dict(
+        {"pieces": {"red": "upright", "blue": "lying", "green": "upright", "yellow": "inserted"}, "held": "red"})
     dropped = failed(state, parse_action("insert red"))
     assert dropped.placement("red") == "lying" and dropped.held is None
     assert failed(state, parse_action("put down red")) == state
 
 
 def test_state_round_trips_through_its_dict():
-    state = State.from_dict({"pieces": {"red": "upright", "blue": "lying", "green": "upright", "yellow": "inserted"}, "held": "blue"})
+    state = State.from_dict(
+        {"pieces": {"red": "upright", "blue": "lying", "green": "upright", "yellow": "inserted"}, "held": "blue"})
     assert State.from_dict(state.to_dict()) == state

@@ -136,7 +136,8 @@ def test_hidden_state_and_next_token_logits(policy, contexts, cfg):
     logits = policy.next_token_logits(contexts, [[], policy.answer_ids("insert orange")[:1], [], []])
     assert logits.shape == (4, len(policy.tokenizer))
     allowed = policy.allowed_next_tokens(contexts[1].colors, policy.answer_ids("insert orange")[:1])
-    assert policy.tokenizer.convert_ids_to_tokens(allowed) == sorted(contexts[1].colors, key=policy.tokenizer.convert_tokens_to_ids)
+    in_vocabulary_order = sorted(contexts[1].colors, key=policy.tokenizer.convert_tokens_to_ids)
+    assert policy.tokenizer.convert_ids_to_tokens(allowed) == in_vocabulary_order
 
 
 def test_overfits_one_batch_and_then_proposes_the_answers(cfg, contexts):

@@ -126,7 +126,8 @@ def test_the_validate_command_writes_every_model_s_metrics(trained, tmp_path):
                  "--limit", "8", "--reflection-states", "8"]) == 0
     report = json.loads((trained.root / "validation.json").read_text())
     metrics = report["metrics"]
-    reflections = {f"reflection_{value}_{dynamics}" for value in ("oracle", "critic") for dynamics in ("sim", "diffusion")}
+    reflections = {f"reflection_{value}_{dynamics}"
+                   for value in ("oracle", "critic") for dynamics in ("sim", "diffusion")}
     assert report["git_revision"] and set(metrics) == {"pretrain", "posttrain", "reflectvlm", *reflections,
                                                       "feedback_sensitivity", "describe_pretrain", "describe_posttrain",
                                                       "vision", "critic", "trigger", "dynamics"}

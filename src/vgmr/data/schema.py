@@ -54,7 +54,8 @@ KINDS: dict[str, tuple[Column, ...]] = {
     "demos": COMMON + (
         Column("action", pa.string(),
                "a_t, the executed action: a*_t, or a non-expert one with probability data.demo_noise_rate, or with "
-               "probability data.demo_retry_rate an attempt to insert the piece in hand that the expert would not insert"),
+               "probability data.demo_retry_rate an attempt to insert the piece in hand that the expert would "
+               "not insert"),
         Column("failed", pa.bool_(), "the executed action failed (only with data.demo_failure_rate > 0)"),
     ),
     # Algorithm 1, propose samples ((I_g, I_t), a*_t).

@@ -51,7 +51,8 @@ class Pose:
     def footprint(self, kind: str) -> tuple[float, float, float, float]:
         """(x_min, x_max, y_min, y_max) of the piece seen from above."""
         if kind == "beam":
-            half_x, half_y = (self.length / 2, BEAM_WIDTH / 2) if self.axis == "x" else (BEAM_WIDTH / 2, self.length / 2)
+            half_x, half_y = ((self.length / 2, BEAM_WIDTH / 2) if self.axis == "x"
+                              else (BEAM_WIDTH / 2, self.length / 2))
         else:
             half_x = half_y = NAIL_HEAD_RADIUS if kind == "nail" else PEG_RADIUS
         return (self.x - half_x, self.x + half_x, self.y - half_y, self.y + half_y)

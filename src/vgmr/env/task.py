@@ -185,7 +185,7 @@ def _task_from_dict(data: dict) -> Task:
         tuple(Piece(c, k, p) for c, k, p in zip(colors, kinds, poses)),
         tuple(dependencies), tuple((c, initial[c]) for c in colors), tuple(slots),
     )
-    task.ancestors  # raises on a cycle, naming the pieces on it
+    _ = task.ancestors  # computed now for its check: it raises on a cycle, naming the pieces on it
     return task
 
 

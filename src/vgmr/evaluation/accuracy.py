@@ -46,7 +46,8 @@ class ExpertStep:
     """decision_kind of the state"""
 
 
-def expert_steps(seeds: Iterable[int], n_configs: int, level: str = "hard", image_size: int = 96) -> Iterator[ExpertStep]:
+def expert_steps(seeds: Iterable[int], n_configs: int, level: str = "hard",
+                 image_size: int = 96) -> Iterator[ExpertStep]:
     """Every state of the expert's trajectory on each seed x configuration (ε = 0)."""
     for seed in seeds:
         for config in range(n_configs):
@@ -123,8 +124,10 @@ def reflection_accuracy(agent: ValueGuidedAgent, seeds: Iterable[int], n_configs
                         "fixed": now and not was})
         pairs.update(ranked_pairs(info["advantages"], [true_advantage(expert, state, plan) for plan in info["plans"]]))
     n = sum(total.values())
-    result = {f"{name}_{kind}": share for name, right in counts.items() for kind, share in _shares(right, total).items()}
-    result.update({name: changes[name] / max(n, 1) for name in ("proposal_optimal", "reflected_optimal", "broke", "fixed")})
+    result = {f"{name}_{kind}": share
+              for name, right in counts.items() for kind, share in _shares(right, total).items()}
+    result.update({name: changes[name] / max(n, 1)
+                   for name in ("proposal_optimal", "reflected_optimal", "broke", "fixed")})
     result.update(ranking_accuracy=pairs["right"] / pairs["pairs"] if pairs["pairs"] else float("nan"),
                   n_pairs=pairs["pairs"], n=n)
     return {**result, **{f"n_{kind}": total[kind] for kind in KINDS}}
@@ -180,7 +183,8 @@ def describe_accuracy(policy: VLMPolicy, seeds: Iterable[int], n_configs: int, l
     while batch := list(islice(steps, batch_size)):
         contexts = [Context(s.obs["goal_image"], s.obs["image"], colors=s.obs["colors"], describe=True) for s in batch]
         for answer, step in zip(policy.describe(contexts), batch):
-            truth, said = scene_fields(describe_scene(Expert(step.obs["task"]), step.obs["state"])), scene_fields(answer)
+            truth = scene_fields(describe_scene(Expert(step.obs["task"]), step.obs["state"]))
+            said = scene_fields(answer)
             right.update(name for name, value in truth.items() if said.get(name) == value)
             n += 1
     return {**{name: right[name] / max(n, 1) for name in SCENE_FIELDS}, "n": n}

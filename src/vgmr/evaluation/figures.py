@@ -90,7 +90,8 @@ def early_exit(episodes: pd.DataFrame, proposal_only: pd.DataFrame) -> tuple[dic
     rates = {"proposal only": proposal_only["success"].mean(), "with reflection": episodes["success"].mean()}
     intervals = {k: wilson_interval(int(round(v * n)), n) for (k, v), n in
                  zip(rates.items(), (len(proposal_only), len(episodes)))}
-    figure, axes = plt.subplots(1, 2, figsize=(7.5, 3), layout="constrained")  # keeps the pie's labels clear of the bars
+    # constrained layout keeps the pie's labels clear of the bars
+    figure, axes = plt.subplots(1, 2, figsize=(7.5, 3), layout="constrained")
     axes[0].pie([share, 1 - share], labels=["proposal", "reflection"], autopct="%.1f%%")
     axes[0].set_title("optimal actions produced at", fontsize=9)
     names = list(rates)

@@ -182,7 +182,8 @@ def evaluate(
     if records is not None:  # only now, so that an agent that cannot be built (no endpoint) leaves no record
         write_json_atomic(record_path(out), records)
     with appending(target) as write:
-        for seed, config in tqdm(todo, desc=f"eval {method}/{dynamics}" + (f" {index + 1}/{count}" if count > 1 else "")):
+        desc = f"eval {method}/{dynamics}" + (f" {index + 1}/{count}" if count > 1 else "")
+        for seed, config in tqdm(todo, desc=desc):
             task = generate_task(seed, level=env_config.level, config=config)
             row = run_episode(agent, task, env_config, reset_seed=seed * 10 + config)
             write({"method": method, "dynamics": dynamics, "task_seed": seed, "config": config, **row})

@@ -58,12 +58,14 @@ def markdown_table(summary: pd.DataFrame, paper: PaperNumbers) -> str:
     def cell(value: float | None, form: str) -> str:
         return "—" if value is None else format(value, form)
 
-    lines = ["| method | dynamics | episodes | success % (95 % CI) | paper % | s / step | paper s / step | reflect rate |",
+    lines = ["| method | dynamics | episodes | success % (95 % CI) | paper % "
+             "| s / step | paper s / step | reflect rate |",
              "|---|---|---|---|---|---|---|---|"]
     for row in summary.itertuples(index=False):
         seconds = paper.seconds.get(row.method) if row.dynamics in ("diffusion", "none") else None
         lines.append(
             f"| {row.method} | {row.dynamics} | {row.n_episodes} | {100 * row.success_rate:.0f} "
-            f"({100 * row.ci_low:.0f}-{100 * row.ci_high:.0f}) | {cell(paper.success.get((row.method, row.dynamics)), '.1f')} "
+            f"({100 * row.ci_low:.0f}-{100 * row.ci_high:.0f}) "
+            f"| {cell(paper.success.get((row.method, row.dynamics)), '.1f')} "
             f"| {row.sec_per_step:.3f} | {cell(seconds, '.1f')} | {row.reflect_rate:.2f} |")
     return "\n".join(lines)

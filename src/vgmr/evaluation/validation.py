@@ -94,7 +94,8 @@ def dynamics_metrics(dynamics: Dynamics, critic: Critic, transitions: dict[str, 
 
     def sign_agreement(frames: np.ndarray) -> float:
         # Rounded as the planner verbalises it: |Δd| < 0.5 reads "does not change the distance".
-        return float((np.sign(np.round(critic_predictions(critic, images, frames, goals, futures["plan"]))) == truth).mean())
+        predicted = critic_predictions(critic, images, frames, goals, futures["plan"])
+        return float((np.sign(np.round(predicted)) == truth).mean())
 
     return {"psnr_next": float(psnr(next_frames, transitions["next_image"]).mean()),
             "psnr_future": float(psnr(imagined, true_futures).mean()),

@@ -13,6 +13,6 @@ from vgmr.models.vlm import Proposal, VLMPolicy
 
 __all__ = [
     "ACTIONS", "NULL_ACTION", "Context", "Critic", "DiffusionDynamics", "Dynamics", "InstructPix2PixDynamics",
-    "Proposal", "SimDynamics", "Trigger", "VLMPolicy", "balanced_positive_weight", "render_prompt",
+    "Proposal", "SimDynamics", "Trigger", "VLMPolicy", "balanced_positive_weight", "describe_scene", "render_prompt",
     "verbalize_feedback", "weighted_bce",
 ]

@@ -126,7 +126,8 @@ class CheckpointStore:
 
     def _remedy(self, stage: str) -> str:
         if self.stage_dir(stage).parent == self.shipped_root:
-            return f"restore the shipped model (git checkout {self.shipped_root / stage}) or train one: vgmr train {stage}"
+            return (f"restore the shipped model (git checkout {self.shipped_root / stage}) "
+                    f"or train one: vgmr train {stage}")
         return f"train it again: delete {self.trained_dir(stage)} and run vgmr train {stage}"
 
 

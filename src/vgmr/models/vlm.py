@@ -285,7 +285,8 @@ class VLMPolicy:
         batch = self.build_inputs(contexts)
         out = self.model.generate(inputs_embeds=self.embed(batch), attention_mask=batch["attention_mask"],
                                   max_new_tokens=max_new_tokens, do_sample=False)
-        return [self.decode_action(row) for row in out]  # (B, L) new tokens only, as inputs_embeds-only generate returns
+        # out: (B, L) new tokens only, as generate returns them when given inputs_embeds alone
+        return [self.decode_action(row) for row in out]
 
     @torch.no_grad()
     def hidden_state(self, contexts: list[Context], actions: list[str] | None = None) -> torch.Tensor:

@@ -101,7 +101,8 @@ def aggregate(
             if adv[l] >= sigma or js_divergence(p[k], p[l]) < gamma:
                 z = (f[k] + alpha1 * f[l]).masked_fill(masked, -math.inf)  # (V,) complementary
             else:
-                z = ((1 + alpha2) * f[k] - alpha2 * f[l]).masked_fill(masked | implausible, -math.inf)  # (V,) contrastive
+                # (V,) contrastive
+                z = ((1 + alpha2) * f[k] - alpha2 * f[l]).masked_fill(masked | implausible, -math.inf)
             pairs.append(torch.softmax(z, dim=-1))
         total += torch.stack(pairs).mean(dim=0)  # (V,)
     return (total / len(base)).to(logits.dtype)  # (V,)

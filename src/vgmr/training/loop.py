@@ -114,7 +114,8 @@ def fit(
     stopped, start = "max_epochs", time.perf_counter() - progress["seconds"]
     while progress["epoch"] < config.max_epochs:
         epoch = progress["epoch"]
-        train_loss = _train_epoch(accelerator, model, optimizer, scheduler, dataset, train_idx, config, collate_fn, seed, out, progress, start)
+        train_loss = _train_epoch(accelerator, model, optimizer, scheduler, dataset, train_idx, config, collate_fn,
+                                  seed, out, progress, start)
         val_loss = evaluate_loss(model, val_loader)
         improved = val_loss < progress["best"]
         if improved:
@@ -136,8 +137,8 @@ def fit(
     accelerator.wait_for_everyone()
     _load_best(load, out)
     result = FitResult(progress["best"], progress["epoch"], stopped)
-    write_json_atomic(done, run_info(run_config or {}, fingerprint=fingerprint, train=asdict(config), result=asdict(result),
-                                     n_train=len(train_idx), n_val=len(val_idx)))
+    write_json_atomic(done, run_info(run_config or {}, fingerprint=fingerprint, train=asdict(config),
+                                     result=asdict(result), n_train=len(train_idx), n_val=len(val_idx)))
     return result
 
 
@@ -156,12 +157,14 @@ def lr_schedule(optimizer: torch.optim.Optimizer, config: TrainConfig, steps_per
     return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
 
 
-def _train_epoch(accelerator, model, optimizer, scheduler, dataset, train_idx, config, collate_fn, seed, out, progress, start) -> float:
+def _train_epoch(accelerator, model, optimizer, scheduler, dataset, train_idx, config, collate_fn, seed, out, progress,
+                 start) -> float:
     """One pass over the training split, resuming mid-epoch at `progress["step"]`."""
     # The shuffle depends on (seed, epoch) only, so a resumed epoch replays the same order.
     order = torch.Generator().manual_seed(seed * 100_003 + progress["epoch"])
     loader = accelerator.prepare(DataLoader(Subset(dataset, train_idx), config.batch_size, shuffle=True,
-                                            generator=order, collate_fn=collate_fn, drop_last=len(train_idx) > config.batch_size))
+                                            generator=order, collate_fn=collate_fn,
+                                            drop_last=len(train_idx) > config.batch_size))
     skipped = progress["step"]
     batches = accelerator.skip_first_batches(loader, skipped) if skipped else loader
     model.train()

@@ -179,8 +179,8 @@ class Pipeline:
         inputs = [self._data_fingerprint("demos"), *self._describe_inputs()]
         if self.uses_vision_stage():  # only then: checkpoints pre-trained without one stay up to date
             inputs.append(self.model_fingerprint("vision"))
-        key = fingerprint("pretrain", training_fields(cfg.vlm), asdict(cfg.train_policy), cfg.seed, cfg.data.describe_rate,
-                          *inputs)
+        key = fingerprint("pretrain", training_fields(cfg.vlm), asdict(cfg.train_policy), cfg.seed,
+                          cfg.data.describe_rate, *inputs)
         policy = VLMPolicy(cfg.vlm, seed=cfg.seed)
         if self.uses_vision_stage():
             policy.load_vision_tower(self.checkpoint("vision") / "best")
@@ -188,7 +188,8 @@ class Pipeline:
                      seed=cfg.seed, run_config=cfg)
 
     def pretraining_examples(self) -> Dataset:
-        """D: the demonstrations as propose examples, plus describe examples on `data.describe_source`'s rows when asked."""
+        """D: the demonstrations as propose examples, plus describe examples on `data.describe_source`'s rows
+        when asked."""
         dataset = examples([(self.data_dir("demos") / "demos", "demos")])
         data = self.config.data
         if data.describe_rate == 0:
@@ -200,7 +201,9 @@ class Pipeline:
         """What the describe examples add to a policy's fingerprint: the perception data's when
         they come from it (none for the demos, which the fingerprint has already)."""
         data = self.config.data
-        return [self._data_fingerprint("perception")] if data.describe_rate and data.describe_source == "perception" else []
+        if data.describe_rate and data.describe_source == "perception":
+            return [self._data_fingerprint("perception")]
+        return []
 
     def _rollouts(self) -> None:
         cfg, data, env = self.config, self.config.data, self.config.env

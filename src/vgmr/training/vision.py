@@ -104,8 +104,10 @@ class PerceptionHead(torch.nn.Module):
         self.queries = torch.nn.Parameter(0.02 * torch.randn(n_colors, width))
         self.source = torch.nn.Parameter(0.02 * torch.randn(2, width))  # goal image or current image
         self.read = torch.nn.ModuleList(torch.nn.MultiheadAttention(width, heads, batch_first=True) for _ in range(2))
-        self.mlp = torch.nn.Sequential(torch.nn.Linear(width, 2 * width), torch.nn.GELU(), torch.nn.Linear(2 * width, width))
-        self.pair = torch.nn.Sequential(torch.nn.Linear(2 * width, 2 * width), torch.nn.GELU(), torch.nn.Linear(2 * width, 1))
+        self.mlp = torch.nn.Sequential(torch.nn.Linear(width, 2 * width), torch.nn.GELU(),
+                                       torch.nn.Linear(2 * width, width))
+        self.pair = torch.nn.Sequential(torch.nn.Linear(2 * width, 2 * width), torch.nn.GELU(),
+                                        torch.nn.Linear(2 * width, 1))
         self.piece = torch.nn.Linear(width, len(PLACEMENT_CLASSES) + 1)
 
     def forward(self, goal: torch.Tensor, current: torch.Tensor) -> tuple[torch.Tensor, ...]:
