@@ -24,7 +24,7 @@ $(STAMP): environment.lock pyproject.toml
 
 # The test suite, then `make reproduce` at smoke scale (every notebook through papermill).
 test: $(STAMP)
-	$(BIN)/ruff check src tests notebooks
+	$(BIN)/ruff check src tests notebooks experiments
 	$(BIN)/python -m pytest -q
 	$(MAKE) smoke
 	@echo "status of the committed default results (informative: a recipe change lands before its retraining):"
