@@ -46,9 +46,9 @@ def test_invalid_values_name_the_value_and_the_range():
         load_config("default", data__describe_rate=2)
     with pytest.raises(ValueError, match="data.replay_rate=0.0; allowed: 0 < replay_rate <= 1"):
         load_config("default", data__replay_rate=0)
-    with pytest.raises(ValueError, match="planner.horizon=5 but data.horizon=3"):
+    with pytest.raises(ValueError, match="planner.horizon is derived from data.horizon; allowed: set data.horizon"):
         load_config("default", planner__horizon=5)
-    assert load_config("default", planner__horizon=5, data__horizon=5).planner.horizon == 5
+    assert load_config("default", data__horizon=5).planner.horizon == 5
     with pytest.raises(ValueError, match="data.demo_noise_rate=1.0; allowed"):
         load_config("default", data__demo_noise_rate=1.0)
     with pytest.raises(ValueError, match="data.demo_retry_rate=1.0; allowed"):

@@ -44,7 +44,7 @@ class VLMConfig:
     pretrained_dir: str = ""
     """local LLaVA checkpoint directory to load (paper: LLaVA-1.5-13B); empty builds the tiny model below"""
     image_size: int = 96
-    """side of the images the vision tower sees, in pixels (equal to env.image_size)"""
+    """side of the images the vision tower sees, in pixels; derived from env.image_size"""
     patch_size: int = 16
     """side of a vision patch in pixels; (image_size / patch_size)^2 image tokens per image"""
     vision_layers: int = 2
@@ -76,7 +76,7 @@ class CriticConfig:
     """The critic (`vgmr.models.Critic`): ResNet on (current, imagined future, goal) -> Δd."""
 
     image_size: int = 96
-    """side of the input images in pixels (equal to env.image_size)"""
+    """side of the input images in pixels; derived from env.image_size"""
     depths: list[int] = field(default_factory=lambda: [3, 4, 6, 3])
     """basic blocks per stage; 3-4-6-3 is the ResNet-34 layout of the paper"""
     hidden_sizes: list[int] = field(default_factory=lambda: [16, 32, 64, 128])
@@ -113,7 +113,7 @@ class DynamicsConfig:
     pretrained_dir: str = ""
     """local InstructPix2Pix pipeline directory (paper scale); empty builds the pixel-space UNet below"""
     image_size: int = 96
-    """side of the images it imagines, in pixels (equal to env.image_size)"""
+    """side of the images it imagines, in pixels; derived from env.image_size"""
     block_out_channels: list[int] = field(default_factory=lambda: [16, 32, 64])
     """UNet channels per resolution level (each level halves the resolution)"""
     layers_per_block: int = 1
@@ -202,7 +202,7 @@ class PlannerConfig:
     beam_width: int = 2
     """W: continuations each path proposes at every later depth; the K best of the K x W survive"""
     horizon: int = 3
-    """H: imagined steps per path (the paper: 5); equal to data.horizon, the H of the feedback the policy was
+    """H: imagined steps per path (the paper: 5); derived from data.horizon, the H of the feedback the policy was
     trained on"""
     n_base: int = 1
     """N: top paths by Δd that form the base set of the aggregation"""
@@ -329,12 +329,12 @@ PRESETS: dict[str, dict[str, Any]] = {
     "smoke": {
         "env.image_size": 64,
         # Models: the smallest that still exercise every code path, seconds to train.
-        "vlm.image_size": 64, "vlm.patch_size": 16,
+        "vlm.patch_size": 16,
         "vlm.vision_layers": 2, "vlm.vision_width": 32, "vlm.vision_heads": 2,
         "vlm.text_layers": 2, "vlm.text_width": 64, "vlm.text_heads": 2,
-        "critic.image_size": 64, "critic.hidden_sizes": [8, 8, 16, 16], "critic.embedding_size": 8,
+        "critic.hidden_sizes": [8, 8, 16, 16], "critic.embedding_size": 8,
         "trigger.in_features": 64,
-        "dynamics.image_size": 64, "dynamics.block_out_channels": [8, 16, 16], "dynamics.num_inference_steps": 4,
+        "dynamics.block_out_channels": [8, 16, 16], "dynamics.num_inference_steps": 4,
         "dynamics.guidance_scale": 1.5,
         # Data: a few tasks, seconds to collect; two shards each, so resuming is exercised.
         "data.n_train_tasks": 4, "data.n_configs": 2, "data.n_perception_tasks": 4, "data.n_rollout_tasks": 4,
@@ -347,22 +347,22 @@ PRESETS: dict[str, dict[str, Any]] = {
         "train_critic.batch_size": 8, "train_critic.max_epochs": 2,
         "train_trigger.batch_size": 8, "train_trigger.max_epochs": 2,
         "train_dynamics.batch_size": 8, "train_dynamics.max_epochs": 2,
-        "planner.horizon": 2, "data.horizon": 2, "planner.num_paths": 2, "planner.mcts_simulations": 4,
+        "data.horizon": 2, "planner.num_paths": 2, "planner.mcts_simulations": 4,
     },
     "default": {},
     "paper": {
         "env.image_size": 128,
         # The paper's models, loaded from local checkpoint directories (no hub access).
         "data.n_train_tasks": 1000, "data.n_rollout_tasks": 1000, "data.shard_size": 50,
-        "data.horizon": 5, "planner.horizon": 5, "data.demo_noise_rate": 0.0, "data.demo_retry_rate": 0.0,
+        "data.horizon": 5, "data.demo_noise_rate": 0.0, "data.demo_retry_rate": 0.0,
         "data.replay_rate": 1.0,
         "data.describe_source": "demos",  # LLaVA brings its CLIP tower: no vision stage, no perception boards
-        "vlm.pretrained_dir": "checkpoints/llava-1.5-13b-hf", "vlm.image_size": 128,
+        "vlm.pretrained_dir": "checkpoints/llava-1.5-13b-hf",
         "vlm.prompt_format": "USER: {prompt} ASSISTANT:", "vlm.dtype": "bfloat16",
-        "critic.image_size": 128, "critic.hidden_sizes": [64, 128, 256, 512], "critic.embedding_size": 64,
+        "critic.hidden_sizes": [64, 128, 256, 512], "critic.embedding_size": 64,
         "critic.plan_embedding_size": 0,
         "trigger.in_features": 5120,
-        "dynamics.pretrained_dir": "checkpoints/instruct-pix2pix", "dynamics.image_size": 128,
+        "dynamics.pretrained_dir": "checkpoints/instruct-pix2pix",
         "dynamics.num_inference_steps": 20, "dynamics.guidance_scale": 7.5, "dynamics.dtype": "float16",
         # LLaVA-1.5's fine-tuning learning rate (a 13B model, not a from-scratch one).
         "train_policy.lr": 2e-5, "train_posttrain.lr": 2e-5,
@@ -371,8 +371,20 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+# Fields that must equal another one are derived from it, so each value has one home: the
+# models see the env's images, and the planner imagines the horizon the feedback was trained on.
+DERIVED: dict[str, str] = {"vlm.image_size": "env.image_size", "critic.image_size": "env.image_size",
+                           "dynamics.image_size": "env.image_size", "planner.horizon": "data.horizon"}
+
+
+def _derive(config: Config) -> None:
+    for target, source in DERIVED.items():
+        (section, name), (from_section, from_name) = target.split("."), source.split(".")
+        setattr(getattr(config, section), name, getattr(getattr(config, from_section), from_name))
+
+
 def load_config(scale: str = "default", **overrides: Any) -> Config:
-    """The configuration of `scale` with `overrides` applied.
+    """The configuration of `scale` with `overrides` applied; the `DERIVED` fields follow theirs.
 
     >>> load_config("smoke", env__failure_rate=0.1).env.failure_rate
     0.1
@@ -381,7 +393,11 @@ def load_config(scale: str = "default", **overrides: Any) -> Config:
         raise ValueError(f"unknown scale {scale!r}; allowed: {', '.join(PRESETS)}")
     config = Config(scale=scale)
     for key, value in {**PRESETS[scale], **overrides}.items():
-        _set(config, key.replace("__", "."), value)
+        key = key.replace("__", ".")
+        if key in DERIVED:
+            raise ValueError(f"{key} is derived from {DERIVED[key]}; allowed: set {DERIVED[key]} instead")
+        _set(config, key, value)
+    _derive(config)
     validate(config)
     return config
 

@@ -7,8 +7,7 @@ from vgmr.data import load_manifest, read_dataset
 def test_collect_demos_at_smoke_scale_resumes(tmp_path, capsys):
     args = ["collect", "--scale", "smoke", "--results", str(tmp_path),
             "--set", "data__n_train_tasks=2", "--set", "data__shard_size=1",
-            "--set", "env__image_size=32", "--set", "vlm__image_size=32", "--set", "vlm__patch_size=16",
-            "--set", "critic__image_size=32", "--set", "dynamics__image_size=32"]
+            "--set", "env__image_size=32", "--set", "vlm__patch_size=16"]
     assert main([*args, "--max-shards", "1"]) == 0
     assert "run the same command again to resume" in capsys.readouterr().out
     assert main(args) == 0

@@ -32,7 +32,7 @@ def test_a_stage_is_stale_when_a_section_it_reads_or_a_stage_below_it_changed(tm
     retuned_config = load_config("smoke", trigger__threshold=0.9, planner__sigma=2.0)
     retuned = CheckpointStore(retuned_config, results, shipped=shipped)
     assert stage_status(retuned)["critic"] == "current"
-    horizon = CheckpointStore(load_config("smoke", data__horizon=3, planner__horizon=3), results, shipped=shipped)
+    horizon = CheckpointStore(load_config("smoke", data__horizon=3), results, shipped=shipped)
     assert stage_status(horizon)["vision"].startswith("stale: config data.horizon")
     assert stage_status(horizon)["pretrain"].endswith("vision not current")
 

@@ -19,7 +19,8 @@ def test_paper_scale_loads_local_checkpoints():
 
 
 @pytest.mark.parametrize("override, message", [
-    ({"vlm__image_size": 64}, "env.image_size"),
+    ({"vlm__image_size": 64}, "vlm.image_size is derived from env.image_size"),
+    ({"critic__image_size": 64}, "critic.image_size is derived from env.image_size"),
     ({"vlm__patch_size": 7}, "patch_size"),
     ({"trigger__in_features": 10}, "vlm.text_width"),
     ({"trigger__positive_weight": 0.0}, "positive_weight"),
