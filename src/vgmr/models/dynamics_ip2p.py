@@ -12,7 +12,6 @@ from typing import Any, Sequence
 
 import numpy as np
 import torch
-from diffusers import StableDiffusionInstructPix2PixPipeline
 from PIL import Image
 
 from vgmr.config import DynamicsConfig
@@ -26,6 +25,10 @@ class InstructPix2PixDynamics:
         self.config = config
         self.device = resolve_device(device)
         path = require_dir(config.pretrained_dir, "model_index.json")
+        # Imported here: diffusers' Stable Diffusion pipelines pull in transformers' CLIP image
+        # processors, which warn on every import where torchvision is absent (the CPU build).
+        from diffusers import StableDiffusionInstructPix2PixPipeline
+
         try:
             pipeline = StableDiffusionInstructPix2PixPipeline.from_pretrained(
                 path, dtype=resolve_dtype(config.dtype), safety_checker=None, requires_safety_checker=False,
