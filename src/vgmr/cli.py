@@ -359,7 +359,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--configs", type=int, default=1, help="initial configurations 0..N-1 per task (paper: 5)")
     p.add_argument("--out", required=True, help="episode CSV to append to")
     p.add_argument("--processes", type=int, default=1,
-                   help="CPU processes of one thread each to split the episodes over (2 on this 2-core machine)")
+                   help="CPU processes of one thread each to split the episodes over (one a core; 1 on a GPU)")
     _common(p)
     p.set_defaults(run=evaluate)
     p = commands.add_parser("validate", help="validation metrics of every trained model (validation.json)")

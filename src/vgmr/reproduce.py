@@ -20,7 +20,7 @@ from vgmr import notebooks
 from vgmr.config import load_config
 from vgmr.errors import read_json
 from vgmr.provenance import stamp, write_json_atomic
-from vgmr.training.pipeline import STAGES, Pipeline
+from vgmr.training.pipeline import Pipeline
 
 
 class StepTimes:
@@ -52,9 +52,7 @@ def reproduce(scale: str, results: str = "results") -> None:
     """Every training stage of `scale`, then the pipeline notebook and every figure notebook."""
     pipeline = Pipeline(load_config(scale), results)
     times = StepTimes(pipeline.root / "reproduce.json", scale)
-    for stage in STAGES:
-        with times.measure(stage):
-            pipeline.run(stage)
+    pipeline.run_all(measure=times.measure)
     pipeline.write_record()
     for name in (notebooks.PIPELINE, *notebooks.FIGURES):
         with times.measure(f"notebook {name}"):

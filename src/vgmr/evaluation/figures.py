@@ -49,11 +49,11 @@ def success_bars(summary: pd.DataFrame, title: str, paper: dict = PAPER_SUCCESS)
 
 
 def seconds_bars(summary: pd.DataFrame, paper: dict = PAPER_SECONDS) -> plt.Figure:
-    """Agent decision time per step (Fig. 4a), measured here beside the paper's (GPU) numbers."""
+    """Agent decision time per step (Fig. 4a), measured (on a CPU) beside the paper's (GPU) numbers."""
     figure, axes = plt.subplots(1, 2, figsize=(7, 3))
     labels = [_label(m, d) for m, d in zip(summary["method"], summary["dynamics"])]
     axes[0].bar(labels, summary["sec_per_step"], color="tab:blue")
-    axes[0].set_title("measured here (CPU)", fontsize=9)
+    axes[0].set_title("measured (CPU)", fontsize=9)
     axes[0].set_ylabel("seconds per step")
     axes[1].bar(list(paper), list(paper.values()), color="tab:gray")
     axes[1].set_title("paper (GPU)", fontsize=9)

@@ -18,10 +18,14 @@ A stage whose input is missing stops before training and names the path.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import time
+from collections.abc import Callable
 from dataclasses import asdict, replace
 from pathlib import Path
+from typing import ContextManager
 
 from torch.utils.data import ConcatDataset, Dataset
 
@@ -101,6 +105,17 @@ class Pipeline:
         if stage not in STAGES:
             raise ValueError(f"unknown stage {stage!r}; allowed: {', '.join(STAGES)}")
         getattr(self, f"_{stage}")()
+
+    def run_all(self, measure: Callable[[str], ContextManager] | None = None) -> dict[str, float]:
+        """Every stage in order, each skipped when up to date; the wall seconds of each. `measure(stage)`,
+        a context manager, wraps each stage as well (`vgmr reproduce` keeps its times with it)."""
+        seconds = {}
+        for stage in STAGES:
+            start = time.perf_counter()
+            with measure(stage) if measure else contextlib.nullcontext():
+                self.run(stage)
+            seconds[stage] = round(time.perf_counter() - start, 1)
+        return seconds
 
     def write_record(self) -> Path:
         """`<results>/<scale>/training.json`: for every finished stage, what it made and how long
