@@ -90,10 +90,14 @@ def episode_status(store: CheckpointStore, episodes: Path) -> dict[str, str]:
         try:
             kept = read_json(record_path(csv), "run the method again to record it")[f"{method}/{dynamics}"]["record"]
             now = agent_record(method, dynamics, store, seed=store.config.seed)
-        except (InputError, KeyError, FileNotFoundError, ValueError) as error:
-            status[csv.name] = f"stale: {error}"
+        except FileNotFoundError:
+            status[csv.name] = "stale: a model it runs is missing (see above)"
             continue
-        changed = [key for key in ("config", "models", "weights", "seed") if kept.get(key) != now.get(key)]
+        except (InputError, KeyError, ValueError) as error:
+            status[csv.name] = f"stale: no usable run record ({error})"
+            continue
+        # a record older than weight digests has none: it matches only a method that loads no model
+        changed = [key for key in ("config", "models", "weights", "seed") if kept.get(key, {}) != now.get(key, {})]
         status[csv.name] = f"stale: {', '.join(changed)} changed" if changed else "current"
     return status
 
