@@ -1,4 +1,4 @@
-"""Probe (session 9): how much of BC's closed-loop failure is the loop of one invalid action?
+"""Probe: how much of BC's closed-loop failure is the loop of one invalid action?
 
 Failed BC episodes end with the policy repeating an action that the env refused (median 46 of
 50 steps invalid): the images do not change and the prompt's history does not say the action

@@ -1,4 +1,4 @@
-"""Probe (session 6): does pre-training on the demonstrations with every unblocking row
+"""Probe: does pre-training on the demonstrations with every unblocking row
 repeated help the behaviour-cloned policy take out blocking pieces, and solve more tasks?
 
 Trains the `default` VLM exactly as the pretrain stage does (same config, data, describe rows

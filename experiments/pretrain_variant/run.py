@@ -1,4 +1,4 @@
-"""Probe (session 8): does a change to the VLM's configuration let the pre-trained policy see
+"""Probe: does a change to the VLM's configuration let the pre-trained policy see
 which pieces block, and solve more tasks?
 
 Pre-trains the VLM exactly as the pretrain stage does (same data, describe rows, schedule and

@@ -1,4 +1,4 @@
-"""Probe (session 10): where do BC's closed-loop episodes go wrong, step by step?
+"""Probe: where do BC's closed-loop episodes go wrong, step by step?
 
 Runs greedy BC (the policy's top proposal) on the 100 tuning tasks (configuration 0, 50 steps)
 and writes every step: the decision kind, the action, the expert's action, the action's
