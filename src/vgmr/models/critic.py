@@ -22,14 +22,14 @@ from torch import nn
 from transformers import ResNetConfig, ResNetModel
 
 from vgmr.config import CriticConfig
-from vgmr.env.actions import COLORS, all_actions
 from vgmr.models.common import CheckpointedModule, resolve_device, seeded, to_float_images
+from vgmr.models.dynamics import ACTIONS
 
 Images = np.ndarray | list[np.ndarray]
 
-# One embedding per action over the full palette; a plan's steps are summed with a
-# position embedding each, so plans cut at the episode's end need no padding.
-PLAN_ACTIONS: tuple[str, ...] = tuple(all_actions(COLORS))
+# One embedding per action over the full palette (the dynamics model's action ids); a plan's
+# steps are summed with a position embedding each, so plans cut at the episode's end need no padding.
+PLAN_ACTIONS: tuple[str, ...] = ACTIONS
 MAX_PLAN_STEPS = 8
 
 
