@@ -125,8 +125,7 @@ def test_a_stage_that_cannot_read_or_write_a_file_ends_in_one_line_naming_it(tmp
 
 def test_an_up_to_date_stage_writes_nothing(tmp_path):
     args = ["train", "demos", "--results", str(tmp_path), "--scale", "smoke", "--set", "data__n_train_tasks=1",
-            "--set", "data__n_configs=1", *[f"--set={name}__image_size=32" for name in ("env", "vlm", "critic",
-                                                                                       "dynamics")]]
+            "--set", "data__n_configs=1", "--set", "env__image_size=32"]
     assert main(args) == 0
     before = snapshot(tmp_path)
     assert main(args) == 0

@@ -1,6 +1,8 @@
+import contextlib
 import csv
 import json
 from functools import partial
+from pathlib import Path
 
 import pytest
 
@@ -172,6 +174,7 @@ def test_wrong_episode_lists_are_errors_naming_the_value(tmp_path):
 KILLED_PARENT = """
 import os, sys, time
 from functools import partial
+from pathlib import Path
 from vgmr.agents import RandomAgent
 from vgmr.config import EnvConfig
 from vgmr.evaluation.harness import evaluate
@@ -193,12 +196,13 @@ if __name__ == "__main__":
 
 
 def alive(pid):
-    """Running, not merely a zombie that nobody reaped."""
-    try:
-        with open(f"/proc/{pid}/stat") as handle:
-            return handle.read().rsplit(")", 1)[1].split()[0] not in "ZX"
-    except FileNotFoundError:
-        return False
+    """Running, not merely a zombie that nobody reaped. Every thread counts: a killed process's
+    main thread turns zombie before its other threads have exited and closed its files (and locks)."""
+    states = []
+    for stat in Path(f"/proc/{pid}/task").glob("*/stat"):
+        with contextlib.suppress(FileNotFoundError):
+            states.append(stat.read_text().rsplit(")", 1)[1].split()[0])
+    return any(state not in "ZX" for state in states)
 
 
 @pytest.mark.slow
