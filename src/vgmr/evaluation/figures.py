@@ -28,7 +28,18 @@ def save(figure: plt.Figure, stem: str | Path) -> list[Path]:
 
 
 def _label(method: str, dynamics: str) -> str:
-    return method if dynamics == "none" else f"{method}\n({dynamics})"
+    """A tick label that fits under its bar: one word of the method's name per line (long names
+    written on one line ran into their neighbours)."""
+    words = method.replace("_", " ").split()
+    lines = [" ".join(words[i:i + 2]) for i in range(0, len(words), 2)]
+    return "\n".join(lines if dynamics == "none" else [*lines, f"({dynamics})"])
+
+
+def _episodes_note(counts) -> str:
+    """What a figure's intervals and bars rest on, for its caption line."""
+    low, high = int(min(counts)), int(max(counts))
+    episodes = f"{low}" if low == high else f"{low}-{high}"
+    return f"{episodes} episodes per bar; error bars: 95 % Wilson interval"
 
 
 def success_bars(summary: pd.DataFrame, title: str, paper: dict = PAPER_SUCCESS) -> plt.Figure:
@@ -43,7 +54,7 @@ def success_bars(summary: pd.DataFrame, title: str, paper: dict = PAPER_SUCCESS)
     axis.set_xticks(x, [_label(m, d) for m, d in zip(summary["method"], summary["dynamics"])], fontsize=7)
     axis.set_ylabel("success rate (%)")
     axis.set_ylim(0, 100)
-    axis.set_title(title, fontsize=9)
+    axis.set_title(f"{title}\n{_episodes_note(summary['n_episodes'])}", fontsize=9)
     axis.legend(fontsize=7)
     return figure
 
@@ -53,7 +64,7 @@ def seconds_bars(summary: pd.DataFrame, paper: dict = PAPER_SECONDS) -> plt.Figu
     figure, axes = plt.subplots(1, 2, figsize=(7, 3))
     labels = [_label(m, d) for m, d in zip(summary["method"], summary["dynamics"])]
     axes[0].bar(labels, summary["sec_per_step"], color="tab:blue")
-    axes[0].set_title("measured (CPU)", fontsize=9)
+    axes[0].set_title(f"measured (CPU), mean over {int(summary['n_episodes'].min())}+ episodes", fontsize=9)
     axes[0].set_ylabel("seconds per step")
     axes[1].bar(list(paper), list(paper.values()), color="tab:gray")
     axes[1].set_title("paper (GPU)", fontsize=9)
@@ -68,23 +79,38 @@ def revision_advantages(episodes: pd.DataFrame) -> np.ndarray:
     return np.asarray(values, dtype=float)
 
 
+PAPER_REVISED_ADVANTAGE_MEAN = 0.52
+"""Fig. 4c of the paper: the mean advantage of the proposals that ours revised"""
+
+
 def advantage_histogram(runs: dict[str, pd.DataFrame]) -> plt.Figure:
-    """Fig. 4c: advantage of revised actions per method, with its mean and the share of steps revised."""
-    figure, axis = plt.subplots(figsize=(4.5, 3))
+    """Fig. 4c: advantage of revised actions per method, with its mean and the share of steps
+    revised; the paper's mean for ours as a line (it reports ReflectVLM's histogram as flat)."""
+    figure, axis = plt.subplots(figsize=(4.5, 3.2))
     bins = np.arange(-3.5, 2.5, 1.0)
     for name, episodes in runs.items():
         values = revision_advantages(episodes)
         share = len(values) / max(int(episodes["steps"].sum()), 1)
         mean = values.mean() if len(values) else float("nan")
         axis.hist(values, bins=bins, alpha=0.5, label=f"{name}: mean {mean:.2f}, {100 * share:.1f} % of steps revised")
+    axis.axvline(PAPER_REVISED_ADVANTAGE_MEAN, color="tab:red", linestyle="--",
+                 label=f"paper, ours: mean {PAPER_REVISED_ADVANTAGE_MEAN:.2f}")
     axis.set_xlabel("true advantage of the revised proposal (Δd, one step)")
     axis.set_ylabel("revised steps")
+    axis.set_title(" / ".join(f"{name}: {len(episodes)} episodes" for name, episodes in runs.items()), fontsize=8)
     axis.legend(fontsize=7)
     return figure
 
 
+PAPER_OPTIMAL_FROM_PROPOSAL = 0.789
+"""Fig. 2b of the paper: the share of optimal actions that the proposal stage produces"""
+PAPER_REFLECTION_GAIN = 18.0
+"""Fig. 2b of the paper: success points that reflection adds over the proposal alone"""
+
+
 def early_exit(episodes: pd.DataFrame, proposal_only: pd.DataFrame) -> tuple[dict, plt.Figure]:
-    """Fig. 2b: share of optimal actions given by the proposal, and success with and without reflection."""
+    """Fig. 2b: share of optimal actions given by the proposal, and success with and without
+    reflection, each beside the paper's value (the paper gives the gain, not the two rates)."""
     optimal = int(episodes["optimal_steps"].sum())
     share = episodes["optimal_from_proposal"].sum() / max(optimal, 1)
     rates = {"proposal only": proposal_only["success"].mean(), "with reflection": episodes["success"].mean()}
@@ -93,13 +119,17 @@ def early_exit(episodes: pd.DataFrame, proposal_only: pd.DataFrame) -> tuple[dic
     # constrained layout keeps the pie's labels clear of the bars
     figure, axes = plt.subplots(1, 2, figsize=(7.5, 3), layout="constrained")
     axes[0].pie([share, 1 - share], labels=["proposal", "reflection"], autopct="%.1f%%")
-    axes[0].set_title("optimal actions produced at", fontsize=9)
+    paper_share = f"{100 * PAPER_OPTIMAL_FROM_PROPOSAL:.1f} %"
+    axes[0].set_title(f"optimal actions produced at\n(paper: {paper_share} at the proposal)", fontsize=9)
     names = list(rates)
     values = [100 * rates[k] for k in names]
     errors = [[100 * (rates[k] - intervals[k][0]) for k in names], [100 * (intervals[k][1] - rates[k]) for k in names]]
     axes[1].bar(names, values, yerr=errors, capsize=3)
     axes[1].set_ylabel("success rate (%)")
     axes[1].set_ylim(0, 100)
+    gain = values[1] - values[0]
+    axes[1].set_title(f"reflection adds {gain:+.0f} points (paper: +{PAPER_REFLECTION_GAIN:.0f})\n"
+                      f"{len(proposal_only)} and {len(episodes)} episodes; 95 % Wilson interval", fontsize=9)
     stats = {"optimal_share_from_proposal": float(share), **{f"success_{k}": float(v) for k, v in rates.items()}}
     return stats, figure
 
