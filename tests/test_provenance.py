@@ -1,8 +1,11 @@
-"""The git revision a record names: "+dirty" for uncommitted code, not for a run's own outputs."""
+"""The git revision a record names: "+dirty" for uncommitted code, not for a run's own outputs;
+records rewritten only when their content changes."""
 
+import json
 import subprocess
 
 from vgmr import provenance
+from vgmr.provenance import write_record_if_changed
 
 
 def _git(repo, *args):
@@ -24,3 +27,15 @@ def test_rewritten_outputs_keep_the_revision_clean_and_code_changes_do_not(tmp_p
     assert not provenance.git_revision().endswith("+dirty")
     (repo / "src" / "code.py").write_text("x = 2\n")
     assert provenance.git_revision().endswith("+dirty")
+
+
+def test_a_record_is_rewritten_only_when_more_than_its_stamp_changed(tmp_path):
+    path = tmp_path / "record.json"
+    assert write_record_if_changed(path, {"metrics": {"a": 1}, "git_revision": "abc", "written_at": "then"})
+    before = path.read_bytes()
+    assert not write_record_if_changed(path, {"metrics": {"a": 1}, "git_revision": "def", "written_at": "now"})
+    assert path.read_bytes() == before
+    assert write_record_if_changed(path, {"metrics": {"a": 2}, "git_revision": "def", "written_at": "now"})
+    assert json.loads(path.read_text())["metrics"] == {"a": 2}
+    path.write_text("{not json")
+    assert write_record_if_changed(path, {"metrics": {}}) and json.loads(path.read_text()) == {"metrics": {}}

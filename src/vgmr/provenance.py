@@ -54,6 +54,30 @@ def write_json_atomic(path: str | Path, data: Any) -> None:
             raise
 
 
+STAMP_FIELDS = ("git_revision", "written_at")
+"""What `stamp` adds to a record: when and at which revision, not what was measured"""
+
+
+def write_record_if_changed(path: str | Path, record: dict[str, Any]) -> bool:
+    """Write `record` atomically unless `path` already holds it apart from its stamp; whether it
+    wrote. A run that reproduces committed results thus leaves the committed files as they are,
+    and their stamp keeps saying when the results were made."""
+    path = Path(path)
+    if path.exists():
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, ValueError):
+            old = None  # unreadable: replaced by the new record
+        if isinstance(old, dict) and _without_stamp(old) == _without_stamp(json.loads(json.dumps(record, default=str))):
+            return False
+    write_json_atomic(path, record)
+    return True
+
+
+def _without_stamp(record: dict[str, Any]) -> dict[str, Any]:
+    return {key: value for key, value in record.items() if key not in STAMP_FIELDS}
+
+
 def run_info(config: Any, **extra: Any) -> dict[str, Any]:
     """The record saved beside a result: config (a dict or an object with `to_dict`), revision, time."""
     config_dict = config.to_dict() if hasattr(config, "to_dict") else config

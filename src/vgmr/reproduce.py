@@ -5,9 +5,10 @@ records every model's validation metrics; each figure notebook evaluates its met
 resuming finished episodes, and plots). Executed notebooks go to
 `results/<scale>/notebooks/`, figures to `figures/`.
 
-Each step's wall time is printed and saved to `results/<scale>/reproduce.json` as soon as
-the step ends, one entry per call: a run that is interrupted and resumed
-keeps the times of every call, and `total_seconds` adds them up per step.
+Each step's wall time is printed and saved as soon as the step ends, in a file of its own
+for each call, `results/<scale>/reproduce/<start time>.json`: a call never rewrites an
+earlier call's (or a committed) record, a run that is interrupted and resumed keeps the times
+of every call, and `total_seconds` adds them up per step.
 """
 
 from __future__ import annotations
@@ -24,15 +25,14 @@ from vgmr.training.pipeline import Pipeline
 
 
 class StepTimes:
-    """The wall time of every step of this call, appended to the record of earlier calls."""
+    """The wall time of every step of this call, in `folder`/<start time>.json."""
 
-    def __init__(self, path: Path, scale: str):
-        self.path, self.scale = path, scale
-        remedy = "delete it: the next call starts a new record of step times"
-        self.record = read_json(path, remedy) if path.exists() else {"calls": []}
+    def __init__(self, folder: Path, scale: str):
+        self.scale = scale
         started = stamp()
         self.call = {"git_revision": started["git_revision"], "started_at": started["written_at"], "seconds": {}}
-        self.record["calls"].append(self.call)
+        # 2026-01-01T00:00:00+00:00 -> 2026-01-01T000000Z: a file name without ':' or '+'
+        self.path = Path(folder) / f"{started['written_at'].replace(':', '').replace('+0000', 'Z')}.json"
 
     @contextmanager
     def measure(self, step: str):
@@ -41,17 +41,23 @@ class StepTimes:
         seconds = round(time.perf_counter() - start, 1)
         print(f"[reproduce {self.scale}] {step}: {seconds:.0f} s", flush=True)
         self.call["seconds"][step] = seconds
-        totals: dict[str, float] = {}
-        for call in self.record["calls"]:
-            for name, value in call["seconds"].items():
-                totals[name] = round(totals.get(name, 0.0) + value, 1)
-        write_json_atomic(self.path, {**self.record, "total_seconds": totals})
+        write_json_atomic(self.path, self.call)
+
+
+def total_seconds(folder: Path) -> dict[str, float]:
+    """The wall seconds of each step, added up over every call recorded in `folder`."""
+    totals: dict[str, float] = {}
+    for path in sorted(Path(folder).glob("*.json")):
+        call = read_json(path, "delete it: it holds one call's step times, which are then lost")
+        for name, value in call["seconds"].items():
+            totals[name] = round(totals.get(name, 0.0) + value, 1)
+    return totals
 
 
 def reproduce(scale: str, results: str = "results") -> None:
     """Every training stage of `scale`, then the pipeline notebook and every figure notebook."""
     pipeline = Pipeline(load_config(scale), results)
-    times = StepTimes(pipeline.root / "reproduce.json", scale)
+    times = StepTimes(pipeline.root / "reproduce", scale)
     pipeline.run_all(measure=times.measure)
     pipeline.write_record()
     for name in (notebooks.PIPELINE, *notebooks.FIGURES):

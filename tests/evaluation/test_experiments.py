@@ -96,3 +96,14 @@ def test_a_torn_last_row_is_left_out_of_the_figures_and_a_damaged_summary_names_
     (tmp_path / "smoke" / "summary.json").write_text("{")
     with pytest.raises(ValueError, match=r"summary.json is not valid JSON .*; delete it"):
         experiments.summarize_episodes(pipeline)
+
+
+def test_summarising_the_same_episodes_again_rewrites_nothing(tmp_path):
+    pipeline = Pipeline(load_config("smoke", env__max_steps=1), tmp_path)
+    experiments.run_methods(pipeline, [("random", "none")], [0, 1], 1)
+    files = [tmp_path / "smoke" / name for name in ("summary.csv", "summary.json")]
+    before = [path.read_bytes() for path in files]
+    experiments.summarize_episodes(pipeline)
+    assert [path.read_bytes() for path in files] == before
+    experiments.run_methods(pipeline, [("random", "none")], [0, 1, 2], 1)  # new episodes: a new summary
+    assert json.loads(files[1].read_text())["runs"]["random/none"]["seeds"] == [0, 1, 2]

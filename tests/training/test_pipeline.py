@@ -153,6 +153,14 @@ def test_the_training_record_lists_every_stage_with_its_time(trained):
     pretrain = record["stages"]["pretrain"]
     assert pretrain["seconds"] > 0 and len(pretrain["epochs"]) == pretrain["result"]["epochs"] == 2
     assert record["stages"]["data/demos"]["rows"]["demos"] > 0 and record["git_revision"]
+    assert pretrain["epochs"][-1]["seconds"] == pretrain["seconds"] and not pretrain["shipped"]
+
+
+def test_a_run_that_changes_no_stage_leaves_the_training_record_as_it_is(trained):
+    path = trained.write_record()
+    path.write_text(path.read_text().replace(json.loads(path.read_text())["written_at"], "2000-01-01T00:00:00+00:00"))
+    before = path.read_bytes()
+    assert trained.write_record() == path and path.read_bytes() == before
 
 
 def test_the_vision_stage_is_skipped_when_asked_or_when_a_llava_is_loaded(tmp_path):

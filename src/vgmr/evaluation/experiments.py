@@ -8,6 +8,7 @@ configurations and git revision of the run that last summarised it.
 
 from __future__ import annotations
 
+import hashlib
 import io
 from collections.abc import Sequence
 from functools import partial
@@ -20,7 +21,7 @@ from vgmr.errors import InputError, read_json, writing
 from vgmr.evaluation.episode_files import COLUMNS, has_no_episodes, whole_rows
 from vgmr.evaluation.harness import evaluate
 from vgmr.evaluation.summary import SUMMARY_COLUMNS, PaperNumbers, markdown_table, summarize
-from vgmr.provenance import run_info, write_json_atomic
+from vgmr.provenance import run_info, write_record_if_changed
 from vgmr.seeds import load_seeds
 from vgmr.training.pipeline import Pipeline
 from vgmr.typed import typed
@@ -160,17 +161,27 @@ def record_summary(pipeline: Pipeline, episodes: pd.DataFrame) -> pd.DataFrame:
     the git revision that summarised it. Returns the whole updated summary."""
     summary_path = pipeline.root / "summary.csv"
     summary = _merge_summary(summary_path, summarize(episodes))
-    with writing(summary_path):
-        summary.to_csv(summary_path, index=False)
+    text = summary.to_csv(index=False)
+    if not summary_path.exists() or summary_path.read_text() != text:  # a committed summary stays untouched
+        with writing(summary_path):
+            summary_path.write_text(text)
     record_path = summary_path.with_suffix(".json")
     remedy = "delete it: the next summary writes it again, with the runs it then summarises"
     runs = read_json(record_path, remedy)["runs"] if record_path.exists() else {}
     revision = run_info({})["git_revision"]
     for (method, dynamics), group in episodes.groupby(["method", "dynamics"], sort=False):
-        runs[f"{method}/{dynamics}"] = {"seeds": [int(s) for s in group["task_seed"].unique()],
-                                        "n_configs": int(group["config"].max()) + 1, "git_revision": revision}
-    write_json_atomic(record_path, run_info(pipeline.config, runs=runs))
+        run = {"seeds": [int(s) for s in group["task_seed"].unique()], "n_configs": int(group["config"].max()) + 1,
+               "episodes_digest": _digest(group.sort_values(["task_seed", "config"]))}
+        old = runs.get(f"{method}/{dynamics}", {})
+        # the revision that first summarised these episodes, not the latest one that read them
+        runs[f"{method}/{dynamics}"] = {**run, "git_revision": old.get("git_revision", revision)
+                                        if {k: old.get(k) for k in run} == run else revision}
+    write_record_if_changed(record_path, run_info(pipeline.config, runs=runs))
     return summary
+
+
+def _digest(episodes: pd.DataFrame) -> str:
+    return hashlib.sha256(episodes.to_csv(index=False).encode()).hexdigest()[:16]
 
 
 def _merge_summary(path: Path, new: pd.DataFrame) -> pd.DataFrame:

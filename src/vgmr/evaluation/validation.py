@@ -106,11 +106,11 @@ def dynamics_metrics(dynamics: Dynamics, critic: Critic, transitions: dict[str, 
 def write_validation(pipeline: Any, task_seeds: Sequence[int], limit: int = 256,
                      reflection_states: int = 100) -> tuple[dict, Path]:
     """`validate_pipeline`, saved with the config, revision and seeds as <results>/<scale>/validation.json."""
-    from vgmr.provenance import run_info, write_json_atomic
+    from vgmr.provenance import run_info, write_record_if_changed
 
     metrics = validate_pipeline(pipeline, task_seeds, limit=limit, reflection_states=reflection_states)
     out = pipeline.root / "validation.json"
-    write_json_atomic(out, run_info(pipeline.config, metrics=metrics, task_seeds=list(task_seeds), limit=limit,
+    write_record_if_changed(out, run_info(pipeline.config, metrics=metrics, task_seeds=list(task_seeds), limit=limit,
                                     reflection_states=reflection_states))
     return metrics, out
 

@@ -286,6 +286,13 @@ def _write_metrics(path: Path, history: list[dict]) -> None:
     tmp.replace(path)
 
 
+def read_metrics(path: Path) -> list[dict]:
+    """The per-epoch rows of a finished stage's metrics.csv (trained or shipped), numbers typed."""
+    with path.open(newline="") as handle:
+        return [{"epoch": int(row["epoch"]), **{name: float(row[name]) for name in METRICS[1:]}}
+                for row in csv.DictReader(handle)]
+
+
 def _recover_interrupted_swaps(out: Path) -> None:
     """Undo a `_swap_in` cut between its two renames."""
     for name in ("state", "best"):

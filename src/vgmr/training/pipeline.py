@@ -36,10 +36,10 @@ from vgmr.errors import read_json
 from vgmr.models import Critic, Trigger, VLMPolicy
 from vgmr.models.dynamics import DiffusionDynamics
 from vgmr.models.store import CheckpointStore
-from vgmr.provenance import run_info, write_json_atomic
+from vgmr.provenance import run_info, write_record_if_changed
 from vgmr.seeds import load_seeds
 from vgmr.training import components
-from vgmr.training.loop import is_up_to_date
+from vgmr.training.loop import is_up_to_date, read_metrics
 from vgmr.training.policy import SceneExamples, examples, seeded_share, train_policy
 from vgmr.training.vision import PerceptionObjective, train_vision
 
@@ -120,7 +120,8 @@ class Pipeline:
     def write_record(self) -> Path:
         """`<results>/<scale>/training.json`: for every finished stage, what it made and how long
         it took (data: rows and seconds; training: result, per-epoch metrics, seconds), each with
-        the git revision that made it. A small file to commit beside the results."""
+        the git revision that made it. A small file to commit beside the results; left as it is
+        when no stage changed."""
         record = {}
         for name in ("demos", "perception", "rollouts", "trigger"):
             manifest = self.data_dir(name) / "manifest.json"
@@ -128,17 +129,17 @@ class Pipeline:
                 data = read_json(manifest, f"run `vgmr train {name}` again to rewrite it")
                 record[f"data/{name}"] = {k: data.get(k) for k in ("rows", "seconds_this_call", "git_revision")}
         for name in MODEL_STAGES:
-            done = self.checkpoint(name) / "done.json"
-            if done.exists():
-                info = read_json(done, f"retrain with `vgmr train {name}`")
-                progress = read_json(self.checkpoint(name) / "state" / "progress.json",
-                                     f"retrain with `vgmr train {name}`")
-                history = progress["history"]
-                record[name] = {"result": info["result"], "n_train": info["n_train"], "n_val": info["n_val"],
-                                "seconds": history[-1]["seconds"] if history else 0.0, "epochs": history,
-                                "git_revision": info["git_revision"]}
+            try:
+                folder = self.store.stage_dir(name)  # trained here, else shipped
+            except FileNotFoundError:
+                continue
+            info = self.store.record(name)
+            history = read_metrics(folder / "metrics.csv")
+            record[name] = {"result": info["result"], "n_train": info["n_train"], "n_val": info["n_val"],
+                            "seconds": history[-1]["seconds"] if history else 0.0, "epochs": history,
+                            "git_revision": info["git_revision"], "shipped": self.store.is_shipped(name)}
         path = self.root / "training.json"
-        write_json_atomic(path, run_info(self.config, stages=record))
+        write_record_if_changed(path, run_info(self.config, stages=record))
         return path
 
     # ---------------------------------------------------------------- stages
