@@ -1,7 +1,8 @@
-"""Proposal accuracy on the held-out expert states (as `vgmr validate`) of the scratch
-pre-trainings of session 10, whose checkpoints live outside the repository.
+"""Proposal accuracy on the held-out expert states (as `vgmr validate`) of policy checkpoints
+given by path (the scratch pre-trainings of 2026-12-16 lived outside the repository); its
+output for them is `results/default/probes/trace_failures/heldout_accuracy.log`.
 
-    python results/default/probes/trace_failures/heldout_accuracy.py CHECKPOINT_DIR ...
+    python experiments/trace_failures/heldout_accuracy.py CHECKPOINT_DIR ...
 """
 
 import json
