@@ -314,7 +314,10 @@ class Config:
     """the critic (MSE on Δd)"""
     train_trigger: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3))
     """the trigger (eq. 6)"""
-    train_dynamics: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, lr=2e-4, max_epochs=1))
+    # Its one epoch takes 1-2 hours on a 2-core CPU: a checkpoint every 200 steps bounds what an
+    # interrupted run loses to those steps (a resumed epoch replays the same order).
+    train_dynamics: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, lr=2e-4, max_epochs=1,
+                                                                            checkpoint_every=200))
     """the diffusion dynamics (DDPM noise objective)"""
 
     def to_dict(self) -> dict[str, Any]:
