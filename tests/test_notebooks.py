@@ -1,5 +1,7 @@
 """One notebook from the command line: `vgmr notebook NAME -p key value`, typed by the parameter's default."""
 
+import json
+
 import pytest
 
 from vgmr.cli import main
@@ -10,6 +12,14 @@ def test_every_notebook_declares_literal_parameters():
     for name in (PIPELINE, *FIGURES):
         defaults = parameter_defaults(notebook_path(name))
         assert defaults["scale"] == "default" and "results" in defaults, name
+
+
+def test_every_cell_has_an_id():
+    # nbformat warns about (and will refuse) cells without one, which put warnings in the test log
+    for name in (PIPELINE, *FIGURES):
+        cells = json.loads(notebook_path(name).read_text())["cells"]
+        ids = [cell.get("id") for cell in cells]
+        assert all(ids) and len(set(ids)) == len(ids), name
 
 
 def test_parameters_take_the_type_of_their_default():
