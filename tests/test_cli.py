@@ -130,3 +130,25 @@ def test_an_up_to_date_stage_writes_nothing(tmp_path):
     before = snapshot(tmp_path)
     assert main(args) == 0
     assert snapshot(tmp_path) == before
+
+
+def test_vgmr_compare_pairs_two_episode_files_by_task(tmp_path, capsys):
+    def episodes(path, successes):
+        rows = [{**dict.fromkeys(episode_files.COLUMNS, 0), "method": path.stem, "dynamics": "none", "revisions": "[]",
+                 "task_seed": seed, "config": 0, "success": int(success)} for seed, success in enumerate(successes, 1)]
+        with path.open("w", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=episode_files.COLUMNS)
+            writer.writeheader()
+            writer.writerows(rows)
+
+    first, second = tmp_path / "ours.csv", tmp_path / "bc.csv"
+    episodes(first, [True, True, False])
+    episodes(second, [False, False, False])
+    assert main(["compare", str(first), str(second)]) == 0
+    assert capsys.readouterr().out.strip() == ("3 shared episodes: ours 67%, bc 0% (+67 points); only ours solves 2, "
+                                               "only bc 0, both 0, neither 1; exact McNemar p = 0.5")
+    with pytest.raises(SystemExit, match="vgmr compare: no episode file .*missing.csv"):
+        main(["compare", str(first), str(tmp_path / "missing.csv")])
+    (tmp_path / "other.csv").write_text("task_seed,config,success\n1,0,True\n")
+    with pytest.raises(SystemExit, match="vgmr compare: .*other.csv: not an episode file"):
+        main(["compare", str(first), str(tmp_path / "other.csv")])

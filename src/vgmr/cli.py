@@ -291,6 +291,22 @@ def summary(args: argparse.Namespace) -> int:
     return 0
 
 
+def compare(args: argparse.Namespace) -> int:
+    """Pair two episode CSVs by task and print both success rates and the exact McNemar p."""
+    from vgmr.evaluation.experiments import read_episodes
+    from vgmr.evaluation.summary import paired_comparison
+
+    for path in (args.first, args.second):
+        if not Path(path).is_file():
+            raise SystemExit(f"vgmr compare: no episode file {path}")
+    try:
+        result = paired_comparison(read_episodes(Path(args.first)), read_episodes(Path(args.second)))
+    except ValueError as error:
+        raise SystemExit(f"vgmr compare: {error}") from None
+    print(result.describe(Path(args.first).stem, Path(args.second).stem))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from vgmr.agents.catalogue import METHODS
 
@@ -376,6 +392,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--markdown", action="store_true",
                    help="print results/<scale>/summary.csv as a Markdown table beside the paper (summarises nothing)")
     p.set_defaults(run=summary)
+    p = commands.add_parser("compare", help="two episode CSVs on the same tasks: success of each and the exact "
+                            "McNemar p of their difference")
+    p.add_argument("first", help="episode CSV")
+    p.add_argument("second", help="episode CSV")
+    p.set_defaults(run=compare)
     return parser
 
 

@@ -3,7 +3,7 @@ import math
 import pandas as pd
 import pytest
 
-from vgmr.evaluation.summary import summarize, wilson_interval
+from vgmr.evaluation.summary import mcnemar_exact, paired_comparison, summarize, wilson_interval
 
 
 @pytest.mark.parametrize("wins, n", [(47, 100), (3, 50), (81, 100)])
@@ -61,3 +61,33 @@ def test_vgmr_summary_markdown_prints_the_written_summary_and_rewrites_nothing(t
     cli.main(["summary", "--markdown", "--scale", "smoke", "--results", str(tmp_path)])
     assert "| bc | none | 10 | 50 (24-76) | 47.8 | 0.030 | — | 0.00 |" in capsys.readouterr().out
     assert path.read_text() == before
+
+
+@pytest.mark.parametrize("only_first, only_second, p", [
+    (17, 0, 2 / 2 ** 17),  # 1.5e-5: the split of the measurement
+    (0, 0, 1.0), (3, 3, 1.0),
+    (5, 1, 2 * (1 + 6) / 64),  # 0.21875
+    (1, 5, 2 * (1 + 6) / 64),
+])
+def test_the_exact_mcnemar_p_matches_the_binomial_tail(only_first, only_second, p):
+    assert mcnemar_exact(only_first, only_second) == pytest.approx(p)
+
+
+def test_a_paired_comparison_counts_the_tasks_both_runs_have():
+    first = pd.DataFrame({"task_seed": [1, 2, 3, 4, 9], "config": 0, "success": [True, True, False, False, True]})
+    second = pd.DataFrame({"task_seed": [1, 2, 3, 4, 7], "config": 0, "success": [True, False, True, False, True]})
+    result = paired_comparison(first, second)
+    assert (result.n_tasks, result.both, result.only_first, result.only_second, result.neither) == (4, 1, 1, 1, 1)
+    assert result.describe("a", "b").startswith("4 shared episodes: a 50%, b 50% (+0 points); only a solves 1")
+    with pytest.raises(ValueError, match="share no"):
+        paired_comparison(first.assign(config=1), second)
+    with pytest.raises(ValueError, match=r"episodes \[\[1, 0\]\] twice"):
+        paired_comparison(pd.concat([first, first.head(1)]), second)
+
+
+def test_the_exact_mcnemar_p_equals_scipys_binomial_test():
+    from scipy.stats import binomtest
+
+    for only_first, only_second in ((12, 4), (2, 9), (30, 21)):
+        expected = binomtest(only_first, only_first + only_second, 0.5).pvalue
+        assert mcnemar_exact(only_first, only_second) == pytest.approx(expected)

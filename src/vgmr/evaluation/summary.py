@@ -1,5 +1,6 @@
-"""Per method × dynamics summaries of episode CSVs, with 95 % Wilson intervals, and the
-summary as a Markdown table beside the paper's numbers (`vgmr summary --markdown`)."""
+"""Per method × dynamics summaries of episode CSVs, with 95 % Wilson intervals, the summary
+as a Markdown table beside the paper's numbers (`vgmr summary --markdown`), and paired
+comparisons of two runs on the same tasks with the exact McNemar test (`vgmr compare`)."""
 
 from __future__ import annotations
 
@@ -39,6 +40,53 @@ def summarize(episodes: pd.DataFrame) -> pd.DataFrame:
             "reflect_rate": float(group["reflections"].sum() / steps),
         })
     return pd.DataFrame(rows, columns=list(SUMMARY_COLUMNS))
+
+
+def mcnemar_exact(only_first: int, only_second: int) -> float:
+    """Two-sided exact McNemar p: the chance, with each discordant task equally likely to go
+    either way, of a split at least as uneven as `only_first` : `only_second`."""
+    n, fewer = only_first + only_second, min(only_first, only_second)
+    if n == 0:
+        return 1.0
+    return min(1.0, 2 * sum(math.comb(n, k) for k in range(fewer + 1)) / 2 ** n)
+
+
+@dataclass(frozen=True)
+class PairedComparison:
+    """Two runs on the tasks they share: who solved what, and the exact McNemar p."""
+
+    n_tasks: int
+    both: int
+    only_first: int
+    only_second: int
+    neither: int
+
+    @property
+    def p_value(self) -> float:
+        return mcnemar_exact(self.only_first, self.only_second)
+
+    def describe(self, first: str, second: str) -> str:
+        rates = [(self.both + only) / self.n_tasks for only in (self.only_first, self.only_second)]
+        return (f"{self.n_tasks} shared episodes: {first} {rates[0]:.0%}, {second} {rates[1]:.0%} "
+                f"({100 * (rates[0] - rates[1]):+.0f} points); only {first} solves {self.only_first}, only "
+                f"{second} {self.only_second}, both {self.both}, neither {self.neither}; "
+                f"exact McNemar p = {self.p_value:.2g}")
+
+
+def paired_comparison(first: pd.DataFrame, second: pd.DataFrame) -> PairedComparison:
+    """Pair the episodes of two runs by (task_seed, config); tasks only one run has are left out."""
+    key = ["task_seed", "config"]
+    for name, episodes in (("first", first), ("second", second)):
+        repeated = episodes.duplicated(key)
+        if repeated.any():
+            raise ValueError(f"the {name} run has episodes {episodes.loc[repeated, key].values.tolist()} twice; "
+                             "allowed: each (task_seed, config) once")
+    paired = first[[*key, "success"]].merge(second[[*key, "success"]], on=key, suffixes=("_first", "_second"))
+    if paired.empty:
+        raise ValueError("the two runs share no (task_seed, config) episode; allowed: runs on the same tasks")
+    a, b = paired["success_first"].astype(bool), paired["success_second"].astype(bool)
+    return PairedComparison(len(paired), int((a & b).sum()), int((a & ~b).sum()), int((~a & b).sum()),
+                            int((~a & ~b).sum()))
 
 
 @dataclass(frozen=True)
