@@ -172,10 +172,10 @@ def record_summary(pipeline: Pipeline, episodes: pd.DataFrame) -> pd.DataFrame:
     for (method, dynamics), group in episodes.groupby(["method", "dynamics"], sort=False):
         run = {"seeds": [int(s) for s in group["task_seed"].unique()], "n_configs": int(group["config"].max()) + 1,
                "episodes_digest": _digest(group.sort_values(["task_seed", "config"]))}
-        old = runs.get(f"{method}/{dynamics}", {})
+        old = dict(runs.get(f"{method}/{dynamics}", {}))
+        first_revision = old.pop("git_revision", revision)
         # the revision that first summarised these episodes, not the latest one that read them
-        runs[f"{method}/{dynamics}"] = {**run, "git_revision": old.get("git_revision", revision)
-                                        if {k: old.get(k) for k in run} == run else revision}
+        runs[f"{method}/{dynamics}"] = {**run, "git_revision": first_revision if old == run else revision}
     write_record_if_changed(record_path, run_info(pipeline.config, runs=runs))
     return summary
 

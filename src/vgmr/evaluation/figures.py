@@ -28,8 +28,8 @@ def save(figure: plt.Figure, stem: str | Path) -> list[Path]:
 
 
 def _label(method: str, dynamics: str) -> str:
-    """A tick label that fits under its bar: one word of the method's name per line (long names
-    written on one line ran into their neighbours)."""
+    """A tick label that fits under its bar: two words of the method's name a line (long names
+    written on one line ran into their neighbours), then the dynamics."""
     words = method.replace("_", " ").split()
     lines = [" ".join(words[i:i + 2]) for i in range(0, len(words), 2)]
     return "\n".join(lines if dynamics == "none" else [*lines, f"({dynamics})"])

@@ -111,7 +111,7 @@ def write_validation(pipeline: Any, task_seeds: Sequence[int], limit: int = 256,
     metrics = validate_pipeline(pipeline, task_seeds, limit=limit, reflection_states=reflection_states)
     out = pipeline.root / "validation.json"
     write_record_if_changed(out, run_info(pipeline.config, metrics=metrics, task_seeds=list(task_seeds), limit=limit,
-                                    reflection_states=reflection_states))
+                                          reflection_states=reflection_states))
     return metrics, out
 
 
