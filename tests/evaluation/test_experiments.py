@@ -4,7 +4,7 @@ import pandas as pd
 import pytest
 
 from vgmr.config import load_config
-from vgmr.evaluation import experiments
+from vgmr.evaluation import experiments, harness
 from vgmr.training.pipeline import Pipeline
 
 
@@ -107,3 +107,12 @@ def test_summarising_the_same_episodes_again_rewrites_nothing(tmp_path):
     assert [path.read_bytes() for path in files] == before
     experiments.run_methods(pipeline, [("random", "none")], [0, 1, 2], 1)  # new episodes: a new summary
     assert json.loads(files[1].read_text())["runs"]["random/none"]["seeds"] == [0, 1, 2]
+
+
+def test_the_summary_record_names_each_runs_own_record_and_no_config_of_its_own(tmp_path):
+    pipeline = Pipeline(load_config("smoke", env__max_steps=1), tmp_path)
+    experiments.run_methods(pipeline, [("random", "none")], [0], 1)
+    run_records = json.loads(harness.record_path(experiments.episodes_path(pipeline, "random", "none")).read_text())
+    summary = json.loads((tmp_path / "smoke" / "summary.json").read_text())
+    assert "config" not in summary
+    assert summary["runs"]["random/none"]["record"] == run_records["random/none"]["record"]

@@ -2,8 +2,9 @@
 
 Episodes go to `results/<scale>/episodes/<method>_<dynamics>.csv` (resumable, see
 `harness`); `results/<scale>/summary.csv` has one row per method x dynamics, and
-`summary.json` beside it the resolved config, and per method x dynamics the seeds,
-configurations and git revision of the run that last summarised it.
+`summary.json` beside it, per method x dynamics, the seeds, configurations and digest of
+its episodes, the record they were run with (config sections and checkpoint fingerprints,
+from the episode file's `.run.json`) and the git revision that first summarised them.
 """
 
 from __future__ import annotations
@@ -19,9 +20,9 @@ import pandas as pd
 from vgmr.agents.catalogue import DYNAMICS, METHODS, agent_record, build_agent
 from vgmr.errors import InputError, read_json, writing
 from vgmr.evaluation.episode_files import COLUMNS, has_no_episodes, whole_rows
-from vgmr.evaluation.harness import evaluate
+from vgmr.evaluation.harness import evaluate, record_path
 from vgmr.evaluation.summary import SUMMARY_COLUMNS, PaperNumbers, markdown_table, summarize
-from vgmr.provenance import run_info, write_record_if_changed
+from vgmr.provenance import stamp, write_record_if_changed
 from vgmr.seeds import load_seeds
 from vgmr.training.pipeline import Pipeline
 from vgmr.typed import typed
@@ -157,27 +158,39 @@ def summarize_episodes(pipeline: Pipeline) -> pd.DataFrame:
 
 def record_summary(pipeline: Pipeline, episodes: pd.DataFrame) -> pd.DataFrame:
     """Update `summary.csv` (every episode of each method x dynamics in `episodes`) and
-    `summary.json`: the resolved config and, per row, its task seeds, configurations and
-    the git revision that summarised it. Returns the whole updated summary."""
+    `summary.json`: per row, its task seeds, configurations, the record its episodes were run
+    with (`harness.record_path`; none for episodes without one) and the git revision that first
+    summarised them. It names no config of its own: summarising reads episodes, it runs nothing.
+    Returns the whole updated summary."""
     summary_path = pipeline.root / "summary.csv"
     summary = _merge_summary(summary_path, summarize(episodes))
     text = summary.to_csv(index=False)
     if not summary_path.exists() or summary_path.read_text() != text:  # a committed summary stays untouched
         with writing(summary_path):
             summary_path.write_text(text)
-    record_path = summary_path.with_suffix(".json")
+    summary_record = summary_path.with_suffix(".json")
     remedy = "delete it: the next summary writes it again, with the runs it then summarises"
-    runs = read_json(record_path, remedy)["runs"] if record_path.exists() else {}
-    revision = run_info({})["git_revision"]
+    runs = read_json(summary_record, remedy)["runs"] if summary_record.exists() else {}
+    revision = stamp()["git_revision"]
     for (method, dynamics), group in episodes.groupby(["method", "dynamics"], sort=False):
         run = {"seeds": [int(s) for s in group["task_seed"].unique()], "n_configs": int(group["config"].max()) + 1,
-               "episodes_digest": _digest(group.sort_values(["task_seed", "config"]))}
+               "episodes_digest": _digest(group.sort_values(["task_seed", "config"])),
+               "record": _run_record(pipeline, method, dynamics)}
         old = dict(runs.get(f"{method}/{dynamics}", {}))
         first_revision = old.pop("git_revision", revision)
         # the revision that first summarised these episodes, not the latest one that read them
         runs[f"{method}/{dynamics}"] = {**run, "git_revision": first_revision if old == run else revision}
-    write_record_if_changed(record_path, run_info(pipeline.config, runs=runs))
+    write_record_if_changed(summary_record, {"runs": runs, **stamp()})
     return summary
+
+
+def _run_record(pipeline: Pipeline, method: str, dynamics: str) -> dict | None:
+    """What `method` x `dynamics`'s episodes were run with, from their file's `.run.json`."""
+    path = record_path(episodes_path(pipeline, method, dynamics))
+    if not path.exists():
+        return None
+    remedy = "it records what the episodes beside it were run with: restore it from git"
+    return read_json(path, remedy).get(f"{method}/{dynamics}", {}).get("record")
 
 
 def _digest(episodes: pd.DataFrame) -> str:
