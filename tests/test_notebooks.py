@@ -2,10 +2,12 @@
 
 import json
 
+import nbformat
+import papermill
 import pytest
 
 from vgmr.cli import main
-from vgmr.notebooks import FIGURES, PIPELINE, notebook_path, parameter_defaults, typed_parameters
+from vgmr.notebooks import FIGURES, KERNEL, PIPELINE, notebook_path, parameter_defaults, typed_parameters
 
 
 def test_every_notebook_declares_literal_parameters():
@@ -44,3 +46,12 @@ def test_the_command_line_refuses_unknown_notebooks_and_suites(capsys):
         main(["notebook", "fig9"])
     with pytest.raises(SystemExit, match="unknown benchmark suite gpu; allowed: env"):
         main(["bench", "gpu"])
+
+
+def test_notebook_kernels_run_encrypted_so_ipykernel_does_not_warn_at_each_one(tmp_path, capfd):
+    source = tmp_path / "sum.ipynb"
+    nbformat.write(nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell("print(1 + 1)")]), source)
+    papermill.execute_notebook(str(source), str(tmp_path / "out.ipynb"), kernel_name="python3", progress_bar=False,
+                               config=KERNEL)
+    assert nbformat.read(tmp_path / "out.ipynb", 4).cells[0].outputs[0]["text"] == "2\n"
+    assert "without encryption" not in capfd.readouterr().err

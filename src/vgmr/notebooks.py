@@ -13,6 +13,8 @@ from pathlib import Path
 from typing import Any
 
 import papermill
+import zmq
+from traitlets.config import Config as KernelConfig
 
 from vgmr.config import Config, load_config
 
@@ -22,6 +24,9 @@ FIGURES = ("fig3_success_rates", "fig4a_inference_time", "fig4b_aggregation_abla
            "fig4c_advantage_hist", "fig2b_early_exit", "explore_planner")
 SMOKE = {"eval_tasks": 2, "eval_configs": 1, "max_steps": 6, "mcts_tasks": 1, "heldout_tasks": 2, "validation_rows": 8,
          "num_paths": 2, "horizon": 2}
+# The kernel runs beside papermill, over TCP on localhost; CurveZMQ keys encrypt it where pyzmq has them, which
+# also keeps ipykernel from warning about plain-text transport at every notebook.
+KERNEL = KernelConfig(KernelManager={"transport_encryption": "auto" if zmq.has("curve") else "disabled"})
 
 
 def run(names: list[str], scale: str, results: str = "results", figures: str | None = None,
@@ -45,7 +50,7 @@ def run(names: list[str], scale: str, results: str = "results", figures: str | N
         print(f"[notebooks] {name} {params}", flush=True)
         target = out_dir / f"{name}.ipynb"
         papermill.execute_notebook(str(source), str(target), parameters=params, kernel_name="python3",
-                                   progress_bar=False, cwd=str(NOTEBOOKS.parent))
+                                   progress_bar=False, cwd=str(NOTEBOOKS.parent), config=KERNEL)
         executed.append(target)
     return executed
 
