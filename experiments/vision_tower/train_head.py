@@ -1,7 +1,10 @@
 """Can the default vision tower (CLIP 2x128, patch 16, 96 px) learn stacking order and blockers
-from dense per-colour labels? Train tower + MLP heads on renders, test on held-out boards.
+from dense per-colour labels? Train tower + head on renders, test on held-out boards.
 
-    python experiments/vision_tower/train_attention_head.py MINUTES [TRAIN.npz]   (held-out: /tmp/vp/heldout.npz)
+    python experiments/vision_tower/train_head.py flat|attention MINUTES [TRAIN.npz]   (held-out: /tmp/vp/heldout.npz)
+
+`flat`: MLPs on the flattened patch tokens; `attention`: per-colour queries that cross-attend to
+both images' tokens (saved to /tmp/vp/tower_attn).
 """
 
 import sys
@@ -15,8 +18,10 @@ from transformers import CLIPVisionConfig, CLIPVisionModel
 
 torch.manual_seed(0)
 torch.set_num_threads(2)
-minutes = float(sys.argv[1])
-tr, te = dict(np.load(sys.argv[2] if len(sys.argv) > 2 else "/tmp/vp/train.npz")), dict(np.load("/tmp/vp/heldout.npz"))
+head_kind, minutes = sys.argv[1], float(sys.argv[2])
+if head_kind not in ("flat", "attention"):
+    sys.exit(f"head {head_kind!r}; allowed: flat, attention")
+tr, te = dict(np.load(sys.argv[3] if len(sys.argv) > 3 else "/tmp/vp/train.npz")), dict(np.load("/tmp/vp/heldout.npz"))
 MEAN = torch.tensor([0.4815, 0.4578, 0.4082]).view(1, 3, 1, 1)
 STD = torch.tensor([0.2686, 0.2613, 0.2758]).view(1, 3, 1, 1)
 
@@ -37,7 +42,22 @@ cfg = CLIPVisionConfig(
 tower = CLIPVisionModel(cfg)
 
 
-class Head(nn.Module):
+class FlatHead(nn.Module):
+    """MLPs on the flattened patch tokens: ancestors from the goal, places and blockers from both"""
+
+    def __init__(self):
+        super().__init__()
+        D = 36 * 128
+        self.goal = nn.Sequential(nn.Linear(D, 256), nn.GELU(), nn.Linear(256, 100))
+        self.joint = nn.Sequential(nn.Linear(2 * D, 256), nn.GELU(), nn.Linear(256, 60))
+
+    def forward(self, g, c):
+        g, c = g.flatten(1), c.flatten(1)  # (B, 36*128)
+        j = self.joint(torch.cat([g, c], 1))
+        return self.goal(g).view(-1, 10, 10), j[:, :50].view(-1, 10, 5), j[:, 50:]
+
+
+class AttentionHead(nn.Module):
     """colour queries cross-attend to both images' patch tokens"""
 
     def __init__(self):
@@ -63,13 +83,12 @@ class Head(nn.Module):
         return pair, p[..., :5], p[..., 5]
 
 
-head = Head()
-params = [*tower.parameters(), *head.parameters()]
-opt = torch.optim.AdamW(params, lr=1e-3, weight_decay=0.01)
+head = FlatHead() if head_kind == "flat" else AttentionHead()
+opt = torch.optim.AdamW([*tower.parameters(), *head.parameters()], lr=1e-3, weight_decay=0.01)
 
 
 def feats(x):
-    return tower(pixel_values=x).last_hidden_state[:, 1:]
+    return tower(pixel_values=x).last_hidden_state[:, 1:]  # (B, 36, 128)
 
 
 def forward(b):
@@ -143,5 +162,6 @@ while time.time() - t0 < minutes * 60:
         if time.time() - t0 > minutes * 60:
             break
 print("final", step, "steps", evaluate(), flush=True)
-tower.save_pretrained("/tmp/vp/tower_attn")
-print("saved", flush=True)
+if head_kind == "attention":
+    tower.save_pretrained("/tmp/vp/tower_attn")
+    print("saved", flush=True)
