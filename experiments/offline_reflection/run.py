@@ -1,11 +1,14 @@
-"""Probe: does reflection with the oracle value on simulated futures fix or break proposals?
+"""Probe: does reflection fix or break proposals, with which value and which futures?
 
 `vgmr validate` measures this among every model's metrics, so it needs every stage trained.
-This probe needs only the post-trained policy: its proposal accuracy on the held-out expert
-states, the reflection table with the true Δd on simulated futures (`reflection_oracle_sim`)
-and the reflect prompt's response to feedback +H, 0, -H (`feedback_sensitivity`).
+This probe needs only what it reads: the post-trained policy, and the critic and the dynamics
+when asked for. On the held-out expert states it measures the proposal's accuracy, the
+reflection table `reflection_<value>_<dynamics>` for each value x dynamics asked for (reflection
+forced on) and, with the oracle on simulated futures, the reflect prompt's response to feedback
++H, 0, -H (`feedback_sensitivity`).
 
-    python experiments/offline_reflection/run.py [--states 100] [--out FILE.json]
+    python experiments/offline_reflection/run.py [--values oracle,critic] [--dynamics sim,diffusion] \
+        [--states 100] [--set planner__tie_margin=0.5] [--out FILE.json]
 """
 
 import argparse
@@ -14,28 +17,49 @@ import json
 import time
 
 from vgmr.agents.value_guided import ValueGuidedAgent
-from vgmr.config import load_config
+from vgmr.config import load_config, parse_override
 from vgmr.evaluation.accuracy import feedback_sensitivity, proposal_accuracy, reflection_accuracy
 from vgmr.models.dynamics import SimDynamics
 from vgmr.provenance import run_info, write_json_atomic
 from vgmr.seeds import load_seeds
 from vgmr.training.pipeline import Pipeline
 
+
+def names(text: str, allowed: tuple[str, ...]) -> list[str]:
+    chosen = [name.strip() for name in text.split(",") if name.strip()]
+    wrong = [name for name in chosen if name not in allowed]
+    if wrong or not chosen:
+        raise SystemExit(f"{text!r}: allowed: {', '.join(allowed)} (comma-separated)")
+    return chosen
+
+
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("--values", default="oracle", help="oracle and / or critic, comma-separated")
+parser.add_argument("--dynamics", default="sim", help="sim and / or diffusion, comma-separated")
 parser.add_argument("--states", type=int, default=100, help="held-out expert states at most")
+parser.add_argument("--set", action="append", default=[], metavar="SECTION__FIELD=VALUE",
+                    help="configuration override, repeatable (e.g. planner__tie_margin=0.5)")
 parser.add_argument("--out", help="write the metrics here as JSON, with the config and revision")
 args = parser.parse_args()
+values, dynamics_names = names(args.values, ("oracle", "critic")), names(args.dynamics, ("sim", "diffusion"))
 
-cfg = load_config("default")
-policy = Pipeline(cfg, "results").load_policy("posttrain")  # trained, else shipped
+cfg = load_config("default", **dict(parse_override(item) for item in args.set))
+pipeline = Pipeline(cfg, "results")  # each model trained under results/default/, else shipped
+policy = pipeline.load_policy("posttrain")
+critic = pipeline.load_critic() if "critic" in values else None
 seeds = load_seeds("heldout")
 where = dict(seeds=seeds, n_configs=1, level=cfg.env.level, image_size=cfg.env.image_size, max_states=args.states)
 start = time.perf_counter()
-agent = ValueGuidedAgent(policy, SimDynamics(image_size=cfg.env.image_size),
-                         dataclasses.replace(cfg.planner, value="oracle", use_trigger=False))
-metrics = {"proposal_posttrain": proposal_accuracy(policy, seeds, 1, cfg.env.level, cfg.env.image_size),
-           "reflection_oracle_sim": reflection_accuracy(agent, **where),
-           "feedback_sensitivity": feedback_sensitivity(agent, **where)}
+metrics = {"proposal_posttrain": proposal_accuracy(policy, seeds, 1, cfg.env.level, cfg.env.image_size)}
+for dynamics_name in dynamics_names:
+    dynamics = SimDynamics(image_size=cfg.env.image_size) if dynamics_name == "sim" else pipeline.load_dynamics()
+    for value in values:
+        agent = ValueGuidedAgent(policy, dynamics, dataclasses.replace(cfg.planner, value=value, use_trigger=False),
+                                 critic=critic)
+        metrics[f"reflection_{value}_{dynamics_name}"] = reflection_accuracy(agent, **where)
+        if (value, dynamics_name) == ("oracle", "sim"):
+            metrics["feedback_sensitivity"] = feedback_sensitivity(agent, **where)
+        print(f"{value} x {dynamics_name}: {time.perf_counter() - start:.0f} s", flush=True)
 print(json.dumps(metrics, indent=1), f"\n{time.perf_counter() - start:.0f} s")
 if args.out:
-    write_json_atomic(args.out, run_info(cfg, metrics=metrics, states=args.states))
+    write_json_atomic(args.out, run_info(cfg, metrics=metrics, states=args.states, overrides=args.set))
