@@ -2,13 +2,13 @@
 
 `vgmr validate` measures this among every model's metrics, so it needs every stage trained.
 This probe needs only what it reads: the post-trained policy, and the critic and the dynamics
-when asked for. On the held-out expert states it measures the proposal's accuracy, the
+when asked for. On the expert states of held-out (or tuning) tasks it measures the proposal's accuracy, the
 reflection table `reflection_<value>_<dynamics>` for each value x dynamics asked for (reflection
 forced on) and, with the oracle on simulated futures, the reflect prompt's response to feedback
 +H, 0, -H (`feedback_sensitivity`).
 
     python experiments/offline_reflection/run.py [--values oracle,critic] [--dynamics sim,diffusion] \
-        [--states 100] [--set planner__tie_margin=0.5] [--out FILE.json]
+        [--states 100] [--split heldout|tuning] [--set planner__tie_margin=0.5] [--out FILE.json]
 """
 
 import argparse
@@ -36,7 +36,9 @@ def names(text: str, allowed: tuple[str, ...]) -> list[str]:
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--values", default="oracle", help="oracle and / or critic, comma-separated")
 parser.add_argument("--dynamics", default="sim", help="sim and / or diffusion, comma-separated")
-parser.add_argument("--states", type=int, default=100, help="held-out expert states at most")
+parser.add_argument("--states", type=int, default=100, help="expert states at most")
+parser.add_argument("--split", default="heldout", choices=("heldout", "tuning"),
+                    help="whose tasks' expert states: seeds/heldout.txt, or seeds/tuning.txt to choose settings on")
 parser.add_argument("--set", action="append", default=[], metavar="SECTION__FIELD=VALUE",
                     help="configuration override, repeatable (e.g. planner__tie_margin=0.5)")
 parser.add_argument("--out", help="write the metrics here as JSON, with the config and revision")
@@ -47,7 +49,7 @@ cfg = load_config("default", **dict(parse_override(item) for item in args.set))
 pipeline = Pipeline(cfg, "results")  # each model trained under results/default/, else shipped
 policy = pipeline.load_policy("posttrain")
 critic = pipeline.load_critic() if "critic" in values else None
-seeds = load_seeds("heldout")
+seeds = load_seeds(args.split)
 where = dict(seeds=seeds, n_configs=1, level=cfg.env.level, image_size=cfg.env.image_size, max_states=args.states)
 start = time.perf_counter()
 metrics = {"proposal_posttrain": proposal_accuracy(policy, seeds, 1, cfg.env.level, cfg.env.image_size)}
@@ -62,4 +64,5 @@ for dynamics_name in dynamics_names:
         print(f"{value} x {dynamics_name}: {time.perf_counter() - start:.0f} s", flush=True)
 print(json.dumps(metrics, indent=1), f"\n{time.perf_counter() - start:.0f} s")
 if args.out:
-    write_json_atomic(args.out, run_info(cfg, metrics=metrics, states=args.states, overrides=args.set))
+    record = run_info(cfg, metrics=metrics, states=args.states, split=args.split, overrides=args.set)
+    write_json_atomic(args.out, record)
