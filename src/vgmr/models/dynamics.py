@@ -210,8 +210,9 @@ class DiffusionDynamics:
         """Load a directory written by `save_pretrained`; missing or damaged files name the path."""
         path = require_dir(path, CONFIG_FILE, "unet/config.json", "unet/diffusion_pytorch_model.safetensors")
         dynamics = cls(load_config_section(DynamicsConfig, path), device="cpu")
-        try:
-            dynamics.unet = UNet2DConditionModel.from_pretrained(path / "unet")
+        try:  # loaded in its sampling dtype: a cast after loading makes diffusers warn at every load
+            dynamics.unet = UNet2DConditionModel.from_pretrained(path / "unet",
+                                                                 torch_dtype=resolve_dtype(dynamics.config.dtype))
             dynamics.scheduler = DDIMScheduler.from_pretrained(path / "scheduler")
         except Exception as error:  # diffusers raises OSError, ValueError or safetensors errors
             raise ValueError(f"corrupt dynamics checkpoint {path}: {error}") from error
