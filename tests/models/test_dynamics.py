@@ -168,3 +168,17 @@ def test_instruct_pix2pix_from_a_local_directory(cfg, images, tmp_path):
     assert isinstance(model, Dynamics)
     with pytest.raises(FileNotFoundError, match=str(tmp_path / "none")):
         InstructPix2PixDynamics.from_pretrained(tmp_path / "none")
+
+
+def test_loads_straight_into_the_runs_sampling_dtype_keeping_float32_weights(dynamics, cfg, tmp_path, caplog):
+    from vgmr.models.common import save_config
+
+    dynamics.save_pretrained(tmp_path / "dyn")  # float32 weights, as training writes them
+    save_config(dataclasses.replace(dynamics.config, dtype="bfloat16"), tmp_path / "dyn")  # and samples in bf16
+    half = DiffusionDynamics.from_pretrained(tmp_path / "dyn")
+    assert half.unet.dtype == torch.bfloat16
+    full = DiffusionDynamics.from_pretrained(tmp_path / "dyn", run=dataclasses.replace(cfg.dynamics, dtype="float32"))
+    assert full.unet.dtype == torch.float32 and full.config.dtype == "float32"
+    for saved, loaded in zip(dynamics.unet.parameters(), full.unet.parameters()):
+        assert torch.equal(saved, loaded)  # not rounded through bfloat16 on the way
+    assert "Casting directly" not in caplog.text

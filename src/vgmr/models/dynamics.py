@@ -120,12 +120,16 @@ def _build_unet(config: DynamicsConfig) -> UNet2DConditionModel:
 class DiffusionDynamics:
     """Action-conditioned image-to-image diffusion (`.unet`, DDIM `.scheduler`), trained from scratch."""
 
-    def __init__(self, config: DynamicsConfig, seed: int = 0, device: str | torch.device | None = None):
+    def __init__(self, config: DynamicsConfig, seed: int = 0, device: str | torch.device | None = None,
+                 unet: UNet2DConditionModel | None = None, scheduler: DDIMScheduler | None = None):
+        """A new model from `config` (seeded), or the given trained `unet` and `scheduler`."""
         self.config = config
         self.device = resolve_device(device)
-        with seeded(seed):
-            self.unet = _build_unet(config)
-        self.scheduler = DDIMScheduler(
+        if unet is None:
+            with seeded(seed):
+                unet = _build_unet(config)
+        self.unet = unet
+        self.scheduler = scheduler or DDIMScheduler(
             num_train_timesteps=config.num_train_timesteps, prediction_type=config.prediction_type,
             # trailing spacing reaches t = T at the first of few steps (Lin et al. 2024)
             timestep_spacing="trailing", clip_sample=True,
@@ -206,16 +210,18 @@ class DiffusionDynamics:
         save_config(self.config, path)
 
     @classmethod
-    def from_pretrained(cls, path: str | Path, device: str | torch.device | None = None) -> "DiffusionDynamics":
-        """Load a directory written by `save_pretrained`; missing or damaged files name the path."""
+    def from_pretrained(cls, path: str | Path, device: str | torch.device | None = None,
+                        run: DynamicsConfig | None = None) -> "DiffusionDynamics":
+        """Load a directory written by `save_pretrained`, sampling as `run` says when given (see
+        `sample_with`); missing or damaged files name the path. The weights load straight into the
+        sampling dtype: a cast after loading would make diffusers warn, and one from a lower
+        precision would lose the saved float32 weights' precision."""
         path = require_dir(path, CONFIG_FILE, "unet/config.json", "unet/diffusion_pytorch_model.safetensors")
-        dynamics = cls(load_config_section(DynamicsConfig, path), device="cpu")
-        try:  # loaded in its sampling dtype: a cast after loading makes diffusers warn at every load
-            dynamics.unet = UNet2DConditionModel.from_pretrained(path / "unet",
-                                                                 torch_dtype=resolve_dtype(dynamics.config.dtype))
-            dynamics.scheduler = DDIMScheduler.from_pretrained(path / "scheduler")
+        config = load_config_section(DynamicsConfig, path)
+        config = with_inference_fields(config, run) if run else config
+        try:
+            unet = UNet2DConditionModel.from_pretrained(path / "unet", torch_dtype=resolve_dtype(config.dtype))
+            scheduler = DDIMScheduler.from_pretrained(path / "scheduler")
         except Exception as error:  # diffusers raises OSError, ValueError or safetensors errors
             raise ValueError(f"corrupt dynamics checkpoint {path}: {error}") from error
-        dynamics.device = resolve_device(device)
-        dynamics._place()
-        return dynamics
+        return cls(config, device=device, unet=unet, scheduler=scheduler)

@@ -109,7 +109,7 @@ class CheckpointStore:
 
     def load_dynamics(self) -> DiffusionDynamics:
         """The trained dynamics, sampling with this configuration's steps, guidance and dtype."""
-        return self._load("dynamics", DiffusionDynamics.from_pretrained).sample_with(self.config.dynamics)
+        return self._load("dynamics", functools.partial(DiffusionDynamics.from_pretrained, run=self.config.dynamics))
 
     def _load(self, stage: str, loader: Callable[[Path], T]) -> T:
         """`loader(best)` after checking that every weight file of `best/` holds finite values; a
