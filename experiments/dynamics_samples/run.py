@@ -1,0 +1,63 @@
+"""Probe: what do the trained dynamics imagine, and at which noise levels do they read the current image?
+
+On consecutive expert frames of held-out tasks (the action between them known), it measures
+(1) the PSNR of `imagine` against the true next frame, at several DDIM step counts, beside the
+PSNR of copying the current frame; (2) per diffusion timestep t, the MSE of the noise the model
+predicts and of the next frame it implies, x0 = (x_t - sqrt(1 - a_t) eps) / sqrt(a_t), beside
+copying the current frame. A model that reads its conditioning image implies an x0 near the
+current frame at every t.
+
+    python experiments/dynamics_samples/run.py [--pairs 24] [--out FILE.json]
+"""
+
+import argparse
+import itertools
+import json
+
+import numpy as np
+import torch
+
+from vgmr.config import load_config
+from vgmr.evaluation.accuracy import expert_steps
+from vgmr.evaluation.validation import psnr
+from vgmr.models.common import to_float_images
+from vgmr.models.dynamics import action_ids
+from vgmr.provenance import run_info, write_json_atomic
+from vgmr.seeds import load_seeds
+from vgmr.training.pipeline import Pipeline
+
+parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("--pairs", type=int, default=24, help="consecutive expert frame pairs at most")
+parser.add_argument("--out", help="write the metrics here as JSON, with the config and revision")
+args = parser.parse_args()
+
+cfg = load_config("default", dynamics__dtype="float32")  # the reference precision
+steps = list(itertools.islice(expert_steps(load_seeds("heldout"), 1, cfg.env.level, cfg.env.image_size),
+                              2 * args.pairs))
+pairs = [(a, b) for a, b in zip(steps, steps[1:]) if a.obs["task"] == b.obs["task"]][:args.pairs]
+current = np.stack([a.obs["image"] for a, _ in pairs])  # (N, H, W, 3) uint8
+after = np.stack([b.obs["image"] for _, b in pairs])
+actions = [a.action for a, _ in pairs]
+metrics = {"pairs": len(pairs), "psnr_copy_current": float(psnr(current, after).mean())}
+for n in (5, 20, 50):
+    dynamics = Pipeline(load_config("default", dynamics__dtype="float32", dynamics__num_inference_steps=n),
+                        "results").load_dynamics()
+    imagined = dynamics.imagine(current, actions, generator=torch.Generator().manual_seed(0))
+    metrics[f"psnr_imagined_{n}_steps"] = float(psnr(imagined, after).mean())
+
+x_now, x_next = to_float_images(current, "cpu"), to_float_images(after, "cpu")  # (N, 3, H, W) in [-1, 1]
+labels, generator = action_ids(actions, "cpu"), torch.Generator().manual_seed(0)
+metrics["mse_copy_current"] = float(((x_now - x_next) ** 2).mean())
+for t in (10, 100, 300, 600, 900, 999):
+    noise = torch.randn(x_next.shape, generator=generator)
+    timesteps = torch.full((len(pairs),), t)
+    noisy = dynamics.scheduler.add_noise(x_next, noise, timesteps)
+    with torch.no_grad():
+        eps = dynamics._predict(noisy, x_now, timesteps, labels)
+    alpha = dynamics.scheduler.alphas_cumprod[t]
+    implied = ((noisy - (1 - alpha).sqrt() * eps) / alpha.sqrt()).clamp(-1, 1)
+    metrics[f"t{t}"] = {"noise_mse": float(((eps - noise) ** 2).mean()),
+                        "implied_next_mse": float(((implied - x_next) ** 2).mean())}
+print(json.dumps(metrics, indent=1))
+if args.out:
+    write_json_atomic(args.out, run_info(cfg, metrics=metrics))
