@@ -20,7 +20,7 @@ import pandas as pd
 from vgmr.agents.catalogue import DYNAMICS, METHODS, agent_record, build_agent
 from vgmr.errors import InputError, read_json, writing
 from vgmr.evaluation.episode_files import COLUMNS, has_no_episodes, whole_rows
-from vgmr.evaluation.harness import evaluate, record_path
+from vgmr.evaluation.harness import evaluate, run_records
 from vgmr.evaluation.summary import SUMMARY_COLUMNS, PaperNumbers, markdown_table, summarize
 from vgmr.provenance import stamp, write_record_if_changed
 from vgmr.seeds import load_seeds
@@ -159,7 +159,7 @@ def summarize_episodes(pipeline: Pipeline) -> pd.DataFrame:
 def record_summary(pipeline: Pipeline, episodes: pd.DataFrame) -> pd.DataFrame:
     """Update `summary.csv` (every episode of each method x dynamics in `episodes`) and
     `summary.json`: per row, its task seeds, configurations, the record its episodes were run
-    with (`harness.record_path`; none for episodes without one) and the git revision that first
+    with (`harness.run_records`; none for episodes without one) and the git revision that first
     summarised them. It names no config of its own: summarising reads episodes, it runs nothing.
     Returns the whole updated summary."""
     summary_path = pipeline.root / "summary.csv"
@@ -186,11 +186,7 @@ def record_summary(pipeline: Pipeline, episodes: pd.DataFrame) -> pd.DataFrame:
 
 def _run_record(pipeline: Pipeline, method: str, dynamics: str) -> dict | None:
     """What `method` x `dynamics`'s episodes were run with, from their file's `.run.json`."""
-    path = record_path(episodes_path(pipeline, method, dynamics))
-    if not path.exists():
-        return None
-    remedy = "it records what the episodes beside it were run with: restore it from git"
-    return read_json(path, remedy).get(f"{method}/{dynamics}", {}).get("record")
+    return run_records(episodes_path(pipeline, method, dynamics)).get(f"{method}/{dynamics}", {}).get("record")
 
 
 def _digest(episodes: pd.DataFrame) -> str:

@@ -104,14 +104,20 @@ def record_path(out: Path) -> Path:
     return out.with_name(f"{out.stem}.run.json")
 
 
+def run_records(out: Path) -> dict[str, Any]:
+    """The run records kept beside the episode file `out` ({} when it has none yet)."""
+    path = record_path(out)
+    remedy = f"it records what {out}'s episodes were run with: restore it, or move both files aside and run again"
+    return read_json(path, remedy) if path.exists() else {}
+
+
 def checked_records(out: Path, method: str, dynamics: str, record: dict[str, Any],
                     has_episodes: bool) -> dict[str, Any] | None:
     """`out`'s run records with `record` added for its `method` × `dynamics` episodes
     (`has_episodes`: it already holds some), or None when they hold it already; stops when
     those episodes were run with another record (naming the fields that differ)."""
     path, key = record_path(out), f"{method}/{dynamics}"
-    remedy = f"it records what {out}'s episodes were run with: restore it, or move both files aside and run again"
-    records = read_json(path, remedy) if path.exists() else {}
+    records = run_records(out)
     if key in records:
         changed = _differences(records[key]["record"], record)
         if changed:
