@@ -2,8 +2,8 @@
 
 On consecutive expert frames of held-out tasks (the action between them known), it measures
 (1) the PSNR of `imagine` against the true next frame, at several DDIM step counts, beside the
-PSNR of copying the current frame; (2) per diffusion timestep t, the MSE of the noise the model
-predicts and of the next frame it implies, x0 = (x_t - sqrt(1 - a_t) eps) / sqrt(a_t), beside
+PSNR of copying the current frame; (2) per diffusion timestep t, the MSE of the next frame the model
+implies from its prediction (for the noise: x0 = (x_t - sqrt(1 - a_t) eps) / sqrt(a_t)), beside
 copying the current frame. A model that reads its conditioning image implies an x0 near the
 current frame at every t.
 
@@ -53,11 +53,12 @@ for t in (10, 100, 300, 600, 900, 999):
     timesteps = torch.full((len(pairs),), t)
     noisy = dynamics.scheduler.add_noise(x_next, noise, timesteps)
     with torch.no_grad():
-        eps = dynamics._predict(noisy, x_now, timesteps, labels)
+        prediction = dynamics.predict(noisy, x_now, timesteps, labels)
     alpha = dynamics.scheduler.alphas_cumprod[t]
-    implied = ((noisy - (1 - alpha).sqrt() * eps) / alpha.sqrt()).clamp(-1, 1)
-    metrics[f"t{t}"] = {"noise_mse": float(((eps - noise) ** 2).mean()),
-                        "implied_next_mse": float(((implied - x_next) ** 2).mean())}
+    implied = {"epsilon": (noisy - (1 - alpha).sqrt() * prediction) / alpha.sqrt(),
+               "v_prediction": alpha.sqrt() * noisy - (1 - alpha).sqrt() * prediction,
+               "sample": prediction}[dynamics.scheduler.config.prediction_type].clamp(-1, 1)
+    metrics[f"t{t}"] = {"implied_next_mse": float(((implied - x_next) ** 2).mean())}
 print(json.dumps(metrics, indent=1))
 if args.out:
     write_json_atomic(args.out, run_info(cfg, metrics=metrics))

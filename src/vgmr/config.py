@@ -122,8 +122,10 @@ class DynamicsConfig:
     """diffusion steps of the DDPM training noise schedule"""
     num_inference_steps: int = 5
     """DDIM denoising steps per imagined image (default: 5 images as well as 10 at half the cost, docs/changelog.md)"""
-    prediction_type: str = "epsilon"
-    """what the UNet predicts: epsilon (the DDPM noise objective), v_prediction or sample"""
+    prediction_type: str = "change"
+    """what the UNet predicts: change (the next image minus the current one, so that an untrained model copies
+    the current image), sample (the next image), epsilon (the DDPM noise) or v_prediction. An epsilon model of
+    the default size ignored its conditioning image above t = 300 and imagined noise (docs/changelog.md)"""
     cond_dropout: float = 0.1
     """probability that training replaces the action by the null action (enables guidance)"""
     guidance_scale: float = 1.0

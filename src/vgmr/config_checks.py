@@ -22,7 +22,7 @@ SCHEDULES = ("constant", "cosine")
 AGGREGATIONS = ("decode", "best_of_n", "majority")
 VALUES = ("critic", "oracle")
 DTYPES = ("float32", "bfloat16", "float16")
-PREDICTION_TYPES = ("epsilon", "v_prediction", "sample")
+PREDICTION_TYPES = ("epsilon", "v_prediction", "sample", "change")
 DESCRIBE_SOURCES = ("demos", "perception")
 TRAIN_SECTIONS = ("train_vision", "train_policy", "train_posttrain", "train_critic", "train_trigger", "train_dynamics")
 

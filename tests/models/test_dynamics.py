@@ -16,7 +16,8 @@ def generator(seed: int = 0) -> torch.Generator:
 def dynamics():
     from vgmr.config import load_config
 
-    return DiffusionDynamics(load_config("smoke").dynamics, seed=0)
+    # epsilon: a new model of the default "change" objective copies the current image whatever the noise
+    return DiffusionDynamics(dataclasses.replace(load_config("smoke").dynamics, prediction_type="epsilon"), seed=0)
 
 
 def test_unet_layout(dynamics, cfg):
@@ -57,9 +58,9 @@ def test_other_objectives_train(cfg, images, prediction_type):
 
 
 def test_samples_in_its_dtype_close_to_float32(cfg, images):
-    full = DiffusionDynamics(dataclasses.replace(cfg.dynamics, dtype="float32"), seed=0)
-    half = DiffusionDynamics(dataclasses.replace(cfg.dynamics, dtype="float32"), seed=0)
-    half.sample_with(dataclasses.replace(cfg.dynamics, dtype="bfloat16", num_inference_steps=3))
+    trained = dataclasses.replace(cfg.dynamics, dtype="float32", prediction_type="epsilon")  # not a copy
+    full, half = DiffusionDynamics(trained, seed=0), DiffusionDynamics(trained, seed=0)
+    half.sample_with(dataclasses.replace(trained, dtype="bfloat16", num_inference_steps=3))
     assert half.unet.dtype == torch.bfloat16 and half.config.num_inference_steps == 3
     current, actions = images(3, cfg.dynamics.image_size), ["pick up red", "insert blue", "done"]
     full.config = dataclasses.replace(full.config, num_inference_steps=3)
@@ -68,9 +69,19 @@ def test_samples_in_its_dtype_close_to_float32(cfg, images):
     assert not np.array_equal(ours, reference)
 
 
-def test_overfits_one_batch(cfg, images):
-    # the DDPM noise (epsilon) objective on float32 weights, as the pipeline trains
-    model = DiffusionDynamics(dataclasses.replace(cfg.dynamics, dtype="float32"), seed=0)
+def test_a_new_change_model_imagines_the_current_image_and_an_epsilon_one_noise(cfg, images):
+    current, actions = images(2, cfg.dynamics.image_size), ["pick up red", "insert blue"]
+    change, epsilon = (DiffusionDynamics(dataclasses.replace(cfg.dynamics, prediction_type=kind), seed=0)
+                       for kind in ("change", "epsilon"))
+    assert np.array_equal(change.imagine(current, actions, generator=generator(0)), current)
+    assert (psnr(epsilon.imagine(current, actions, generator=generator(0)), current) < 15).all()
+
+
+@pytest.mark.parametrize("prediction_type, reduction", [("epsilon", 10), ("change", 3)])  # change: 4.4x measured
+def test_overfits_one_batch(cfg, images, prediction_type, reduction):
+    # float32 weights, as the pipeline trains
+    model = DiffusionDynamics(dataclasses.replace(cfg.dynamics, dtype="float32", prediction_type=prediction_type),
+                              seed=0)
     size = cfg.dynamics.image_size
     current, following = images(4, size), images(4, size)
     actions = ["pick up red", "insert blue", "done", "reorient green"]
@@ -84,7 +95,7 @@ def test_overfits_one_batch(cfg, images):
         loss.backward()
         optimizer.step()
         losses.append(loss.item())
-    assert losses[-1] < losses[0] / 10
+    assert losses[-1] < losses[0] / reduction
 
 
 def test_save_load_round_trip(dynamics, cfg, images, tmp_path):

@@ -36,6 +36,9 @@ from vgmr.models.common import (
 # action that classifier-free guidance contrasts with.
 ACTIONS: tuple[str, ...] = tuple(all_actions(COLORS))
 NULL_ACTION = len(ACTIONS)
+# What the DDIM scheduler steps on for each `DynamicsConfig.prediction_type`: "change" has the
+# UNet predict next - current, which the model turns into the next image before stepping.
+SCHEDULER_TARGET = {"epsilon": "epsilon", "v_prediction": "v_prediction", "sample": "sample", "change": "sample"}
 
 
 @runtime_checkable
@@ -128,9 +131,12 @@ class DiffusionDynamics:
         if unet is None:
             with seeded(seed):
                 unet = _build_unet(config)
+            if config.prediction_type == "change":  # a new model imagines no change: it copies the current image
+                torch.nn.init.zeros_(unet.conv_out.weight)
+                torch.nn.init.zeros_(unet.conv_out.bias)
         self.unet = unet
         self.scheduler = scheduler or DDIMScheduler(
-            num_train_timesteps=config.num_train_timesteps, prediction_type=config.prediction_type,
+            num_train_timesteps=config.num_train_timesteps, prediction_type=SCHEDULER_TARGET[config.prediction_type],
             # trailing spacing reaches t = T at the first of few steps (Lin et al. 2024)
             timestep_spacing="trailing", clip_sample=True,
         )
@@ -152,10 +158,13 @@ class DiffusionDynamics:
     def parameters(self):
         return self.unet.parameters()
 
-    def _predict(self, noisy: torch.Tensor, current: torch.Tensor, timesteps: torch.Tensor,
-                 labels: torch.Tensor) -> torch.Tensor:
+    def predict(self, noisy: torch.Tensor, current: torch.Tensor, timesteps: torch.Tensor,
+                labels: torch.Tensor) -> torch.Tensor:
+        """What the scheduler steps on (`self.scheduler.config.prediction_type`) for noisy next
+        images at `timesteps`: the noise, the velocity or the next image itself."""
         x = torch.cat([noisy, current], dim=1).to(self.unet.dtype)  # (B, 6, H, W)
-        return self.unet(x, timesteps, encoder_hidden_states=None, class_labels=labels).sample.float()
+        output = self.unet(x, timesteps, encoder_hidden_states=None, class_labels=labels).sample.float()
+        return current + output if self.config.prediction_type == "change" else output  # (B, 3, H, W)
 
     def loss(self, images: np.ndarray, actions: Sequence[str], next_images: np.ndarray,
              generator: torch.Generator | None = None) -> torch.Tensor:
@@ -172,8 +181,8 @@ class DiffusionDynamics:
         drop = torch.rand(batch, generator=generator).to(self.device) < self.config.cond_dropout  # (B,)
         labels = action_ids(actions, self.device).masked_fill(drop, NULL_ACTION)  # (B,)
         noisy = self.scheduler.add_noise(target_images, noise, timesteps)  # (B, 3, H, W)
-        prediction = self._predict(noisy, current, timesteps, labels)  # (B, 3, H, W)
-        target = {"epsilon": noise, "sample": target_images}.get(self.config.prediction_type)
+        prediction = self.predict(noisy, current, timesteps, labels)  # (B, 3, H, W)
+        target = {"epsilon": noise, "sample": target_images}.get(self.scheduler.config.prediction_type)
         if target is None:
             target = self.scheduler.get_velocity(target_images, noise, timesteps)
         return F.mse_loss(prediction, target)
@@ -194,7 +203,7 @@ class DiffusionDynamics:
         self.scheduler.set_timesteps(self.config.num_inference_steps, device=self.device)
         for t in self.scheduler.timesteps:
             model_input = torch.cat([sample, sample]) if guided else sample
-            prediction = self._predict(model_input, current, t.expand(len(model_input)), labels)
+            prediction = self.predict(model_input, current, t.expand(len(model_input)), labels)
             if guided:
                 conditional, unconditional = prediction.chunk(2)  # (B, 3, H, W) each
                 prediction = unconditional + self.config.guidance_scale * (conditional - unconditional)
