@@ -2,10 +2,12 @@
 
 On consecutive expert frames of held-out tasks (the action between them known), it measures
 (1) the PSNR of `imagine` against the true next frame, at several DDIM step counts, beside the
-PSNR of copying the current frame; (2) per diffusion timestep t, the MSE of the next frame the model
+PSNR of copying the current frame, and the MSE on the pixels the action changes alone, where a
+copy is wrong; (2) per diffusion timestep t, the MSE of the next frame the model
 implies from its prediction (for the noise: x0 = (x_t - sqrt(1 - a_t) eps) / sqrt(a_t)), beside
 copying the current frame. A model that reads its conditioning image implies an x0 near the
-current frame at every t.
+current frame at every t. Both also on the pixels the action changes alone, where a copy of the
+current frame is wrong.
 
     python experiments/dynamics_samples/run.py [--pairs 24] [--out FILE.json]
 """
@@ -31,19 +33,31 @@ parser.add_argument("--pairs", type=int, default=24, help="consecutive expert fr
 parser.add_argument("--out", help="write the metrics here as JSON, with the config and revision")
 args = parser.parse_args()
 
-cfg = load_config("default", dynamics__dtype="float32")  # the reference precision
+cfg = load_config("default")
 steps = list(itertools.islice(expert_steps(load_seeds("heldout"), 1, cfg.env.level, cfg.env.image_size),
                               2 * args.pairs))
 pairs = [(a, b) for a, b in zip(steps, steps[1:]) if a.obs["task"] == b.obs["task"]][:args.pairs]
 current = np.stack([a.obs["image"] for a, _ in pairs])  # (N, H, W, 3) uint8
 after = np.stack([b.obs["image"] for _, b in pairs])
 actions = [a.action for a, _ in pairs]
-metrics = {"pairs": len(pairs), "psnr_copy_current": float(psnr(current, after).mean())}
+# the pixels the action changes: there a copy of the current frame is wrong, and an imagined
+# frame is right only if the model draws the action's effect
+changed = np.abs(current.astype(int) - after.astype(int)).max(axis=-1) > 25  # (N, H, W)
+
+
+def changed_mse(images: np.ndarray) -> float:
+    error = ((images.astype(float) - after.astype(float)) / 127.5) ** 2  # (N, H, W, 3) on the [-1, 1] scale
+    return float(error[changed].mean())
+
+
+metrics = {"pairs": len(pairs), "psnr_copy_current": float(psnr(current, after).mean()),
+           "changed_pixels": float(changed.mean()), "changed_mse_copy_current": changed_mse(current)}
 for n in (5, 20, 50):
-    dynamics = Pipeline(load_config("default", dynamics__dtype="float32", dynamics__num_inference_steps=n),
+    dynamics = Pipeline(load_config("default", dynamics__num_inference_steps=n),
                         "results").load_dynamics()
     imagined = dynamics.imagine(current, actions, generator=torch.Generator().manual_seed(0))
     metrics[f"psnr_imagined_{n}_steps"] = float(psnr(imagined, after).mean())
+    metrics[f"changed_mse_imagined_{n}_steps"] = changed_mse(imagined)
 
 x_now, x_next = to_float_images(current, "cpu"), to_float_images(after, "cpu")  # (N, 3, H, W) in [-1, 1]
 labels, generator = action_ids(actions, "cpu"), torch.Generator().manual_seed(0)

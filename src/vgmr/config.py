@@ -132,9 +132,10 @@ class DynamicsConfig:
     """classifier-free guidance on the action; 1 turns it off (one UNet pass per step instead of two)"""
     image_guidance_scale: float = 1.5
     """InstructPix2Pix only: guidance on the current image"""
-    dtype: str = "bfloat16"
-    """dtype the UNet samples in: float32, bfloat16 (1.5-2.3x faster on CPUs with AVX-512 BF16 / AMX, the
-    same PSNR, docs/measurements.md) or float16 (GPUs); the pipeline trains float32 weights whatever this says"""
+    dtype: str = "float32"
+    """dtype the UNet samples in: float32 (the same images on every CPU, and faster than bfloat16 on CPUs without
+    bfloat16 hardware), bfloat16 (1.5-2.3x faster on CPUs with AVX-512 BF16 / AMX, docs/measurements.md) or
+    float16 (GPUs); the pipeline trains float32 weights whatever this says"""
 
     INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = (
         "num_inference_steps", "guidance_scale", "image_guidance_scale", "dtype")

@@ -42,7 +42,7 @@ def test_inference_settings_retrain_nothing_and_reach_the_loaded_models(trained)
     outputs = sorted(p for p in trained.root.rglob("*") if p.is_file())
     stamps = {p: p.stat().st_mtime_ns for p in outputs}
     config = load_config("smoke", trigger__threshold=0.9, vlm__num_candidates=2,
-                         dynamics__num_inference_steps=2, dynamics__guidance_scale=3.0, dynamics__dtype="float32")
+                         dynamics__num_inference_steps=2, dynamics__guidance_scale=3.0, dynamics__dtype="bfloat16")
     retuned = Pipeline(config, results=trained.root.parent)
     for stage in STAGES:
         retuned.run(stage)
@@ -50,7 +50,7 @@ def test_inference_settings_retrain_nothing_and_reach_the_loaded_models(trained)
     assert json.loads((trained.checkpoint("dynamics") / "best" / CONFIG_FILE).read_text())["dtype"] == "float32"
     dynamics = retuned.load_dynamics()
     assert (dynamics.config.num_inference_steps, dynamics.config.guidance_scale) == (2, 3.0)
-    assert dynamics.unet.dtype == torch.float32  # trained float32, smoke samples in bfloat16: the run's dtype
+    assert dynamics.unet.dtype == torch.bfloat16  # trained float32 (above), sampled in the run's dtype
     assert retuned.load_policy("posttrain").config.num_candidates == 2
     assert retuned.load_trigger().config.threshold == 0.9
 
