@@ -6,8 +6,7 @@ PSNR of copying the current frame, and the MSE on the pixels the action changes 
 copy is wrong; (2) per diffusion timestep t, the MSE of the next frame the model
 implies from its prediction (for the noise: x0 = (x_t - sqrt(1 - a_t) eps) / sqrt(a_t)), beside
 copying the current frame. A model that reads its conditioning image implies an x0 near the
-current frame at every t. Both also on the pixels the action changes alone, where a copy of the
-current frame is wrong.
+current frame at every t.
 
     python experiments/dynamics_samples/run.py [--pairs 24] [--out FILE.json]
 """
