@@ -8,7 +8,7 @@ implies from its prediction (for the noise: x0 = (x_t - sqrt(1 - a_t) eps) / sqr
 copying the current frame. A model that reads its conditioning image implies an x0 near the
 current frame at every t.
 
-    python experiments/dynamics_samples/run.py [--pairs 24] [--out FILE.json]
+    python experiments/dynamics_samples/run.py [--pairs 24] [--dynamics DIR] [--out FILE.json]
 """
 
 import argparse
@@ -22,13 +22,15 @@ from vgmr.config import load_config
 from vgmr.evaluation.accuracy import expert_steps
 from vgmr.evaluation.validation import psnr
 from vgmr.models.common import to_float_images
-from vgmr.models.dynamics import action_ids
+from vgmr.models.dynamics import DiffusionDynamics, action_ids
 from vgmr.provenance import run_info, write_json_atomic
 from vgmr.seeds import load_seeds
 from vgmr.training.pipeline import Pipeline
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--pairs", type=int, default=24, help="consecutive expert frame pairs at most")
+parser.add_argument("--dynamics", help="a directory written by DiffusionDynamics.save_pretrained "
+                                        "(default: the pipeline's trained or shipped dynamics)")
 parser.add_argument("--out", help="write the metrics here as JSON, with the config and revision")
 args = parser.parse_args()
 
@@ -52,8 +54,9 @@ def changed_mse(images: np.ndarray) -> float:
 metrics = {"pairs": len(pairs), "psnr_copy_current": float(psnr(current, after).mean()),
            "changed_pixels": float(changed.mean()), "changed_mse_copy_current": changed_mse(current)}
 for n in (5, 20, 50):
-    dynamics = Pipeline(load_config("default", dynamics__num_inference_steps=n),
-                        "results").load_dynamics()
+    run = load_config("default", dynamics__num_inference_steps=n)
+    dynamics = (DiffusionDynamics.from_pretrained(args.dynamics, run=run.dynamics) if args.dynamics
+                else Pipeline(run, "results").load_dynamics())
     imagined = dynamics.imagine(current, actions, generator=torch.Generator().manual_seed(0))
     metrics[f"psnr_imagined_{n}_steps"] = float(psnr(imagined, after).mean())
     metrics[f"changed_mse_imagined_{n}_steps"] = changed_mse(imagined)

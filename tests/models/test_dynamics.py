@@ -59,8 +59,8 @@ def test_other_objectives_train(cfg, images, prediction_type):
 
 def test_samples_in_its_dtype_close_to_float32(cfg, images):
     trained = dataclasses.replace(cfg.dynamics, dtype="float32", prediction_type="epsilon")  # not a copy
-    full, half = DiffusionDynamics(trained, seed=0), DiffusionDynamics(trained, seed=0)
-    half.sample_with(dataclasses.replace(trained, dtype="bfloat16", num_inference_steps=3))
+    full = DiffusionDynamics(trained, seed=0)
+    half = DiffusionDynamics(dataclasses.replace(trained, dtype="bfloat16", num_inference_steps=3), seed=0)
     assert half.unet.dtype == torch.bfloat16 and half.config.num_inference_steps == 3
     current, actions = images(3, cfg.dynamics.image_size), ["pick up red", "insert blue", "done"]
     full.config = dataclasses.replace(full.config, num_inference_steps=3)

@@ -140,20 +140,10 @@ class DiffusionDynamics:
             # trailing spacing reaches t = T at the first of few steps (Lin et al. 2024)
             timestep_spacing="trailing", clip_sample=True,
         )
-        self._place()
-
-    def _place(self) -> None:
-        dtype = resolve_dtype(self.config.dtype)
+        dtype = resolve_dtype(config.dtype)
         self.unet.to(self.device).eval()
         if dtype != self.unet.dtype:  # a no-op cast would still make diffusers warn
             self.unet.to(dtype)
-
-    def sample_with(self, run: DynamicsConfig) -> "DiffusionDynamics":
-        """This model sampling as `run` says (its `INFERENCE_FIELDS`: steps, guidance, dtype);
-        the architecture stays the trained one."""
-        self.config = with_inference_fields(self.config, run)
-        self._place()
-        return self
 
     def parameters(self):
         return self.unet.parameters()
@@ -221,10 +211,11 @@ class DiffusionDynamics:
     @classmethod
     def from_pretrained(cls, path: str | Path, device: str | torch.device | None = None,
                         run: DynamicsConfig | None = None) -> "DiffusionDynamics":
-        """Load a directory written by `save_pretrained`, sampling as `run` says when given (see
-        `sample_with`); missing or damaged files name the path. The weights load straight into the
-        sampling dtype: a cast after loading would make diffusers warn, and one from a lower
-        precision would lose the saved float32 weights' precision."""
+        """Load a directory written by `save_pretrained`, sampling as `run` says when given (its
+        `INFERENCE_FIELDS`: steps, guidance, dtype; the architecture stays the trained one).
+        Missing or damaged files name the path. The weights load straight into the sampling
+        dtype: a cast after loading would make diffusers warn, and one from a lower precision
+        would lose the saved float32 weights' precision."""
         path = require_dir(path, CONFIG_FILE, "unet/config.json", "unet/diffusion_pytorch_model.safetensors")
         config = load_config_section(DynamicsConfig, path)
         config = with_inference_fields(config, run) if run else config
