@@ -50,6 +50,6 @@ def test_an_episode_file_is_current_only_with_the_record_it_would_run_with(tmp_p
     longer = CheckpointStore(load_config("smoke", env__max_steps=7), tmp_path / "results", shipped=tmp_path / "shipped")
     assert episode_status(longer, episodes) == {"random_none.csv": "stale: config changed"}
     (episodes / "bc_none.csv").write_text("method\n")  # no record, no model
-    assert episode_status(store, episodes)["bc_none.csv"].startswith("stale:")
+    assert episode_status(store, episodes)["bc_none.csv"].startswith("stale: no usable run record")
     text, current = report(store, episodes)
     assert not current and "random_none.csv" in text and "missing" in text

@@ -16,8 +16,8 @@ from typing import Any
 
 from vgmr.agents.catalogue import METHODS, agent_record
 from vgmr.config import Config
-from vgmr.errors import InputError, read_json
-from vgmr.evaluation.harness import record_path
+from vgmr.errors import InputError
+from vgmr.evaluation.harness import run_records
 from vgmr.models.store import CheckpointStore
 
 # What each trained stage's fingerprint reads: config sections or fields (model sections by
@@ -88,7 +88,7 @@ def episode_status(store: CheckpointStore, episodes: Path) -> dict[str, str]:
             status[csv.name] = f"stale: {method!r} is no method of the catalogue"
             continue
         try:
-            kept = read_json(record_path(csv), "run the method again to record it")[f"{method}/{dynamics}"]["record"]
+            kept = run_records(csv)[f"{method}/{dynamics}"]["record"]
             now = agent_record(method, dynamics, store, seed=store.config.seed)
         except FileNotFoundError:
             status[csv.name] = "stale: a model it runs is missing (see above)"
