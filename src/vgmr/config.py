@@ -321,7 +321,7 @@ class Config:
     # interrupted run loses to those steps (a resumed epoch replays the same order).
     train_dynamics: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, lr=2e-4, max_epochs=1,
                                                                             checkpoint_every=200))
-    """the diffusion dynamics (DDPM noise objective)"""
+    """the diffusion dynamics (dynamics.prediction_type says what they learn to predict)"""
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

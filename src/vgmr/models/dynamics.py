@@ -104,7 +104,7 @@ def action_ids(actions: Sequence[str], device: torch.device) -> torch.Tensor:
 
 
 def _build_unet(config: DynamicsConfig) -> UNet2DConditionModel:
-    """Pixel-space UNet: noisy next image + current image in (6 channels), noise out (3).
+    """Pixel-space UNet: noisy next image + current image in (6 channels), its prediction out (3).
 
     The action enters through the class embedding, added to the time embedding; no
     cross-attention blocks, which cost 3x more on CPU for a one-token condition.
@@ -158,7 +158,8 @@ class DiffusionDynamics:
 
     def loss(self, images: np.ndarray, actions: Sequence[str], next_images: np.ndarray,
              generator: torch.Generator | None = None) -> torch.Tensor:
-        """DDPM objective: MSE of the prediction (noise, by default) at random timesteps.
+        """Diffusion objective: MSE of the prediction (by default the next image, as the current one
+        plus the predicted change) at random timesteps.
 
         With probability `cond_dropout` an action is replaced by the null action, which
         teaches the unconditional prediction that classifier-free guidance needs.
