@@ -12,6 +12,7 @@ current frame at every t.
 """
 
 import argparse
+import dataclasses
 import itertools
 import json
 
@@ -53,10 +54,10 @@ def changed_mse(images: np.ndarray) -> float:
 
 metrics = {"pairs": len(pairs), "psnr_copy_current": float(psnr(current, after).mean()),
            "changed_pixels": float(changed.mean()), "changed_mse_copy_current": changed_mse(current)}
+dynamics = (DiffusionDynamics.from_pretrained(args.dynamics, run=cfg.dynamics) if args.dynamics
+            else Pipeline(cfg, "results").load_dynamics())  # loaded once; the step count is a sampling field
 for n in (5, 20, 50):
-    run = load_config("default", dynamics__num_inference_steps=n)
-    dynamics = (DiffusionDynamics.from_pretrained(args.dynamics, run=run.dynamics) if args.dynamics
-                else Pipeline(run, "results").load_dynamics())
+    dynamics.config = dataclasses.replace(dynamics.config, num_inference_steps=n)
     imagined = dynamics.imagine(current, actions, generator=torch.Generator().manual_seed(0))
     metrics[f"psnr_imagined_{n}_steps"] = float(psnr(imagined, after).mean())
     metrics[f"changed_mse_imagined_{n}_steps"] = changed_mse(imagined)

@@ -36,9 +36,6 @@ from vgmr.models.common import (
 # action that classifier-free guidance contrasts with.
 ACTIONS: tuple[str, ...] = tuple(all_actions(COLORS))
 NULL_ACTION = len(ACTIONS)
-# What the DDIM scheduler steps on for each `DynamicsConfig.prediction_type`: "change" has the
-# UNet predict next - current, which the model turns into the next image before stepping.
-SCHEDULER_TARGET = {"epsilon": "epsilon", "v_prediction": "v_prediction", "sample": "sample", "change": "sample"}
 
 
 @runtime_checkable
@@ -135,8 +132,10 @@ class DiffusionDynamics:
                 torch.nn.init.zeros_(unet.conv_out.weight)
                 torch.nn.init.zeros_(unet.conv_out.bias)
         self.unet = unet
+        # "change": the UNet predicts next - current, which `predict` turns into the next image to step on
+        stepped_on = "sample" if config.prediction_type == "change" else config.prediction_type
         self.scheduler = scheduler or DDIMScheduler(
-            num_train_timesteps=config.num_train_timesteps, prediction_type=SCHEDULER_TARGET[config.prediction_type],
+            num_train_timesteps=config.num_train_timesteps, prediction_type=stepped_on,
             # trailing spacing reaches t = T at the first of few steps (Lin et al. 2024)
             timestep_spacing="trailing", clip_sample=True,
         )
