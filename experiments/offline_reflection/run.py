@@ -8,7 +8,7 @@ forced on) and, with the oracle on simulated futures, the reflect prompt's respo
 +H, 0, -H (`feedback_sensitivity`).
 
     python experiments/offline_reflection/run.py [--values oracle,critic] [--dynamics sim,diffusion] \
-        [--states 100] [--split heldout|tuning] [--set planner__tie_margin=0.5] [--out FILE.json]
+        [--states 100] [--split heldout|tuning] [--set planner__tie_margin=0.5] [--critic DIR] [--out FILE.json]
 """
 
 import argparse
@@ -19,6 +19,7 @@ import time
 from vgmr.agents.value_guided import ValueGuidedAgent
 from vgmr.config import load_config, parse_override
 from vgmr.evaluation.accuracy import feedback_sensitivity, proposal_accuracy, reflection_accuracy
+from vgmr.models import Critic
 from vgmr.models.dynamics import SimDynamics
 from vgmr.provenance import run_info, write_json_atomic
 from vgmr.seeds import load_seeds
@@ -41,6 +42,8 @@ parser.add_argument("--split", default="heldout", choices=("heldout", "tuning"),
                     help="whose tasks' expert states: seeds/heldout.txt, or seeds/tuning.txt to choose settings on")
 parser.add_argument("--set", action="append", default=[], metavar="SECTION__FIELD=VALUE",
                     help="configuration override, repeatable (e.g. planner__tie_margin=0.5)")
+parser.add_argument("--critic", help="a directory written by Critic.save_pretrained "
+                                      "(default: the pipeline's trained or shipped critic)")
 parser.add_argument("--out", help="write the metrics here as JSON, with the config and revision")
 args = parser.parse_args()
 values, dynamics_names = names(args.values, ("oracle", "critic")), names(args.dynamics, ("sim", "diffusion"))
@@ -48,7 +51,9 @@ values, dynamics_names = names(args.values, ("oracle", "critic")), names(args.dy
 cfg = load_config("default", **dict(parse_override(item) for item in args.set))
 pipeline = Pipeline(cfg, "results")  # each model trained under results/default/, else shipped
 policy = pipeline.load_policy("posttrain")
-critic = pipeline.load_critic() if "critic" in values else None
+critic = None
+if "critic" in values:
+    critic = Critic.from_pretrained(args.critic) if args.critic else pipeline.load_critic()
 seeds = load_seeds(args.split)
 where = dict(seeds=seeds, n_configs=1, level=cfg.env.level, image_size=cfg.env.image_size, max_states=args.states)
 start = time.perf_counter()
@@ -64,5 +69,6 @@ for dynamics_name in dynamics_names:
         print(f"{value} x {dynamics_name}: {time.perf_counter() - start:.0f} s", flush=True)
 print(json.dumps(metrics, indent=1), f"\n{time.perf_counter() - start:.0f} s")
 if args.out:
-    record = run_info(cfg, metrics=metrics, states=args.states, split=args.split, overrides=args.set)
+    record = run_info(cfg, metrics=metrics, states=args.states, split=args.split, overrides=args.set,
+                      critic=args.critic)
     write_json_atomic(args.out, record)

@@ -223,6 +223,10 @@ class PlannerConfig:
     plausibility: float = 0.0
     """β of visual contrastive decoding's plausibility bound: a contrastive combination keeps only the tokens with
     p >= β max p under the base path; 0: the paper's eq. 3"""
+    avoid_refused: bool = False
+    """an action that just left the camera image unchanged (the env refused it) is not chosen again at that image:
+    it starts no path, and a reflected answer that repeats it gives way to the best path's first action; False: the
+    paper's planner, which an imagined future that draws the refused action succeeding can lead to repeat it"""
     use_trigger: bool = True
     """exit early with the proposal when the trigger's confidence reaches trigger.threshold"""
     aggregation: str = "decode"

@@ -46,6 +46,26 @@ class StepExplanation:
     """(T,) the same after aggregation"""
 
 
+class RefusedActions:
+    """The actions the env refused at the current camera image, told from the images alone: after
+    them the image did not change. Forgotten when the image changes and when an episode starts."""
+
+    def __init__(self):
+        self._last: tuple[np.ndarray, str] | None = None
+        self.actions: set[str] = set()
+
+    def observe(self, image: np.ndarray, history: list[str]) -> set[str]:
+        """The refused actions at `image`, the image that followed the last chosen action."""
+        if history and self._last is not None and history[-1] == self._last[1] and np.array_equal(image, self._last[0]):
+            self.actions.add(self._last[1])
+        else:
+            self.actions = set()
+        return self.actions
+
+    def chose(self, image: np.ndarray, action: str) -> None:
+        self._last = (image, action)
+
+
 class ValueGuidedAgent:
     """`act(obs, history) -> (action, info)`; info records every stage and its wall time."""
 
@@ -58,16 +78,25 @@ class ValueGuidedAgent:
         self.policy, self.dynamics, self.config = policy, dynamics, config
         self.critic, self.trigger = critic, trigger
         self.needs_state = config.value == "oracle" or isinstance(dynamics, SimDynamics)
+        self.refused = RefusedActions()
 
     def act(self, obs: dict[str, Any], history: list[str]) -> tuple[str, dict[str, Any]]:
+        action, info = self._act(obs, history)
+        self.refused.chose(obs["image"], action)
+        return action, info
+
+    def _act(self, obs: dict[str, Any], history: list[str]) -> tuple[str, dict[str, Any]]:
         seconds: dict[str, float] = {}
         context = Context(obs["goal_image"], obs["image"], list(history), list(obs["colors"]))
         width = max(self.config.num_paths, self.config.beam_width)
+        refused = self.refused.observe(obs["image"], history) if self.config.avoid_refused else set()
         with timed(seconds, "propose"):
             proposal = self.policy.propose([context], width=width)[0]
         proposed = proposal.actions[0]
         info: dict[str, Any] = {"proposed": proposed, "reflected": False, "seconds": seconds}
-        if self.config.use_trigger:
+        if refused:
+            proposal = _without(proposal, refused)
+        if self.config.use_trigger and proposed not in refused:  # a refused proposal is never confident
             with timed(seconds, "trigger"):
                 hidden = self.policy.hidden_state([context], [proposed])  # (1, D)
                 confidence = float(self.trigger.predict(hidden.to(self.trigger.device))[0])
@@ -77,6 +106,9 @@ class ValueGuidedAgent:
         paths, advantages, reflect = self._search(obs, context, proposal, seconds)
         with timed(seconds, "decode"):
             action = self._decide(reflect, advantages)
+        if action in refused:  # no path starts with it: take the best one's first action
+            info["avoided"] = action
+            action = paths[int(np.argmax(advantages))].actions[0]
         info.update(reflected=True, plans=[p.actions for p in paths], advantages=[float(a) for a in advantages])
         return self._finish(action, info, obs)
 
@@ -181,3 +213,9 @@ class ValueGuidedAgent:
             action = info["proposed"]
         info["final"] = action
         return action, info
+
+
+def _without(proposal: Proposal, refused: set[str]) -> Proposal:
+    """The proposal's candidates other than the refused actions (all of them if none is left)."""
+    kept = [(a, lp) for a, lp in zip(proposal.actions, proposal.log_probs) if a not in refused]
+    return Proposal([a for a, _ in kept], [lp for _, lp in kept]) if kept else proposal
