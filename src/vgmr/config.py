@@ -224,9 +224,12 @@ class PlannerConfig:
     """β of visual contrastive decoding's plausibility bound: a contrastive combination keeps only the tokens with
     p >= β max p under the base path; 0: the paper's eq. 3"""
     avoid_refused: bool = False
-    """an action that just left the camera image unchanged (the env refused it) is not chosen again at that image:
-    it starts no path, and a reflected answer that repeats it gives way to the best path's first action; False: the
-    paper's planner, which an imagined future that draws the refused action succeeding can lead to repeat it"""
+    """an action after which the camera image stayed as it was (the env refused it) is not chosen again at that
+    image in the episode: it starts no path, and a reflected answer that repeats it gives way to the best path's first
+    action; False: the paper's planner, which a future imagined as a success can lead to repeat it"""
+    replay_observed: bool = False
+    """imagined paths replay the transitions the episode has shown (image, action -> the image the camera saw next)
+    and imagine only the others; False: the paper's planner, which imagines every step"""
     use_trigger: bool = True
     """exit early with the proposal when the trigger's confidence reaches trigger.threshold"""
     aggregation: str = "decode"

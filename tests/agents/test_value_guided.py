@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from vgmr.agents.value_guided import RefusedActions, ValueGuidedAgent
+from vgmr.agents.value_guided import ValueGuidedAgent
 from vgmr.config import PlannerConfig, load_config
 from vgmr.env import AssemblyEnv, Task, parse_action
 from vgmr.models import Context, Proposal, Trigger, VLMPolicy
@@ -146,19 +146,6 @@ def test_one_by_one_gives_the_same_step_as_batched(setting, aggregation):
     single = ValueGuidedAgent(policy, SimDynamics(env), one_by_one).act(obs, [])
     assert single[0] == batched[0]
     assert single[1]["plans"] == batched[1]["plans"] and single[1]["advantages"] == batched[1]["advantages"]
-
-
-def test_refused_actions_are_those_after_which_the_image_stayed_and_are_forgotten_when_it_changes():
-    refused, image, moved = RefusedActions(), np.zeros((4, 4, 3), np.uint8), np.ones((4, 4, 3), np.uint8)
-    assert refused.observe(image, []) == set()
-    refused.chose(image, "insert red")
-    assert refused.observe(image.copy(), ["insert red"]) == {"insert red"}
-    refused.chose(image, "insert blue")
-    assert refused.observe(image, ["insert red", "insert blue"]) == {"insert red", "insert blue"}
-    refused.chose(image, "pick up red")
-    assert refused.observe(moved, ["insert red", "insert blue", "pick up red"]) == set()
-    refused.chose(moved, "insert red")
-    assert refused.observe(moved, []) == set()  # a new episode
 
 
 @pytest.mark.parametrize("avoid", [True, False])

@@ -25,6 +25,7 @@ from vgmr.env import ActionParseError, Expert, all_actions, parse_action
 from vgmr.models import Context, Critic, Proposal, Trigger, VLMPolicy
 from vgmr.models.dynamics import Dynamics, SimDynamics
 from vgmr.planner.decoding import aggregate, decode_aggregated, decode_aggregated_unbatched
+from vgmr.planner.observed import ObservedTransitions, Replaying
 from vgmr.planner.search import ImaginedPath, imagine_paths
 
 
@@ -46,26 +47,6 @@ class StepExplanation:
     """(T,) the same after aggregation"""
 
 
-class RefusedActions:
-    """The actions the env refused at the current camera image, told from the images alone: after
-    them the image did not change. Forgotten when the image changes and when an episode starts."""
-
-    def __init__(self):
-        self._last: tuple[np.ndarray, str] | None = None
-        self.actions: set[str] = set()
-
-    def observe(self, image: np.ndarray, history: list[str]) -> set[str]:
-        """The refused actions at `image`, the image that followed the last chosen action."""
-        if history and self._last is not None and history[-1] == self._last[1] and np.array_equal(image, self._last[0]):
-            self.actions.add(self._last[1])
-        else:
-            self.actions = set()
-        return self.actions
-
-    def chose(self, image: np.ndarray, action: str) -> None:
-        self._last = (image, action)
-
-
 class ValueGuidedAgent:
     """`act(obs, history) -> (action, info)`; info records every stage and its wall time."""
 
@@ -78,18 +59,19 @@ class ValueGuidedAgent:
         self.policy, self.dynamics, self.config = policy, dynamics, config
         self.critic, self.trigger = critic, trigger
         self.needs_state = config.value == "oracle" or isinstance(dynamics, SimDynamics)
-        self.refused = RefusedActions()
+        self.observed = ObservedTransitions()
 
     def act(self, obs: dict[str, Any], history: list[str]) -> tuple[str, dict[str, Any]]:
+        self.observed.observe(obs["image"], history)
         action, info = self._act(obs, history)
-        self.refused.chose(obs["image"], action)
+        self.observed.chose(obs["image"], action)
         return action, info
 
     def _act(self, obs: dict[str, Any], history: list[str]) -> tuple[str, dict[str, Any]]:
         seconds: dict[str, float] = {}
         context = Context(obs["goal_image"], obs["image"], list(history), list(obs["colors"]))
         width = max(self.config.num_paths, self.config.beam_width)
-        refused = self.refused.observe(obs["image"], history) if self.config.avoid_refused else set()
+        refused = self.observed.refused(obs["image"]) if self.config.avoid_refused else set()
         with timed(seconds, "propose"):
             proposal = self.policy.propose([context], width=width)[0]
         proposed = proposal.actions[0]
@@ -139,8 +121,9 @@ class ValueGuidedAgent:
             raise ValueError("simulator dynamics and the oracle value need obs['task'] and obs['state']")
         if isinstance(self.dynamics, SimDynamics):
             self.dynamics.bind(task)
+        dynamics = Replaying(self.dynamics, self.observed) if self.config.replay_observed else self.dynamics
         with timed(seconds, "imagine"):
-            paths = imagine_paths(self.policy, self.dynamics, context, proposal, self.config.num_paths,
+            paths = imagine_paths(self.policy, dynamics, context, proposal, self.config.num_paths,
                                   self.config.beam_width, self.config.horizon, task, state, self.config.batched)
         with timed(seconds, "critic"):
             advantages = self.advantages(obs, paths)
