@@ -120,8 +120,9 @@ class DynamicsConfig:
     """ResNet layers per UNet block"""
     num_train_timesteps: int = 1000
     """diffusion steps of the DDPM training noise schedule"""
-    num_inference_steps: int = 5
-    """DDIM denoising steps per imagined image (default: 5 images as well as 10 at half the cost, docs/changelog.md)"""
+    num_inference_steps: int = 1
+    """DDIM denoising steps per imagined image (default: the change model images as well in 1 step as in 5, at a
+    third of the time, docs/changelog.md)"""
     prediction_type: str = "change"
     """what the UNet predicts: change (the next image minus the current one, so that an untrained model copies
     the current image), sample (the next image), epsilon (the DDPM noise) or v_prediction. An epsilon model of
@@ -223,11 +224,11 @@ class PlannerConfig:
     plausibility: float = 0.0
     """β of visual contrastive decoding's plausibility bound: a contrastive combination keeps only the tokens with
     p >= β max p under the base path; 0: the paper's eq. 3"""
-    avoid_refused: bool = False
+    avoid_refused: bool = True
     """an action after which the camera image stayed as it was (the env refused it) is not chosen again at that
     image in the episode: it starts no path, and a reflected answer that repeats it gives way to the best path's first
     action; False: the paper's planner, which a future imagined as a success can lead to repeat it"""
-    replay_observed: bool = False
+    replay_observed: bool = True
     """imagined paths replay the transitions the episode has shown (image, action -> the image the camera saw next)
     and imagine only the others; False: the paper's planner, which imagines every step"""
     use_trigger: bool = True
