@@ -378,6 +378,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "trigger.in_features": 5120,
         "dynamics.pretrained_dir": "checkpoints/instruct-pix2pix",
         "dynamics.num_inference_steps": 20, "dynamics.guidance_scale": 7.5, "dynamics.dtype": "float16",
+        "planner.avoid_refused": False, "planner.replay_observed": False,  # the paper's planner
         # LLaVA-1.5's fine-tuning learning rate (a 13B model, not a from-scratch one).
         "train_policy.lr": 2e-5, "train_posttrain.lr": 2e-5,
         "train_critic.max_epochs": 100, "train_critic.schedule": "constant", "train_dynamics.max_epochs": 30,
