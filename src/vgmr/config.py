@@ -230,7 +230,8 @@ class PlannerConfig:
     action; False: the paper's planner, which a future imagined as a success can lead to repeat it"""
     replay_observed: bool = True
     """imagined paths replay the transitions the episode has shown (image, action -> the image the camera saw next)
-    and imagine only the others; False: the paper's planner, which imagines every step"""
+    and imagine only the others, and a proposal already tried at this image never exits early (the episode came
+    back to it); False: the paper's planner, which imagines every step"""
     use_trigger: bool = True
     """exit early with the proposal when the trigger's confidence reaches trigger.threshold"""
     aggregation: str = "decode"

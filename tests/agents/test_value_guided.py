@@ -164,3 +164,19 @@ def test_a_refused_action_is_not_chosen_again_at_the_same_image(setting, monkeyp
         assert all(plan[0] != refused for plan in info["plans"])
     else:
         assert action == refused and "avoided" not in info
+
+
+@pytest.mark.parametrize("replay", [True, False])
+def test_a_proposal_already_tried_at_this_image_never_exits_early_when_replaying(setting, replay):
+    policy, env, obs = setting
+    trigger = Trigger(load_config("smoke").trigger)
+    with torch.no_grad():
+        trigger.net[-1].bias.fill_(20.0)  # confident whatever the hidden state
+    config = PlannerConfig(**{**ORACLE.__dict__, "use_trigger": True, "replay_observed": replay})
+    agent = ValueGuidedAgent(policy, SimDynamics(env), config, trigger=trigger)
+    history = ["pick up blue"]
+    proposed = policy.propose([Context(obs["goal_image"], obs["image"], history, list(TASK.colors))])[0].actions[0]
+    agent.observed.chose(obs["image"], proposed)  # the episode tried it here before and moved on
+    agent.observed.observe(np.zeros_like(obs["image"]), [*history, proposed])
+    action, info = agent.act(obs, history)
+    assert info["proposed"] == proposed and info["reflected"] == replay

@@ -78,7 +78,10 @@ class ValueGuidedAgent:
         info: dict[str, Any] = {"proposed": proposed, "reflected": False, "seconds": seconds}
         if refused:
             proposal = _without(proposal, refused)
-        if self.config.use_trigger and proposed not in refused:  # a refused proposal is never confident
+        # Never confident: a refused proposal, nor, when replaying, one the episode already tried at
+        # this very image (it came back here, so reflection should see what that action did).
+        tried = self.config.replay_observed and self.observed.next_image(obs["image"], proposed) is not None
+        if self.config.use_trigger and proposed not in refused and not tried:
             with timed(seconds, "trigger"):
                 hidden = self.policy.hidden_state([context], [proposed])  # (1, D)
                 confidence = float(self.trigger.predict(hidden.to(self.trigger.device))[0])
