@@ -28,14 +28,21 @@ class ObservedTransitions:
 
     def __init__(self):
         self._next: dict[tuple[bytes, str], np.ndarray] = {}
+        self._refused: dict[bytes, set[str]] = {}  # per image: the actions after which it stayed
         self._last: tuple[np.ndarray, str] | None = None
 
     def observe(self, image: np.ndarray, history: list[str]) -> None:
         """`image` followed the last chosen action (an empty history starts a new episode)."""
         if not history:
-            self._next = {}
+            self._next, self._refused = {}, {}
         elif self._last is not None and history[-1] == self._last[1]:
-            self._next[(_key(self._last[0]), self._last[1])] = image.copy()
+            (before, action), key = self._last, _key(self._last[0])
+            self._next[(key, action)] = image.copy()
+            refused = self._refused.setdefault(key, set())
+            if np.array_equal(image, before):
+                refused.add(action)
+            else:  # the latest outcome counts, as in `_next` (an action can fail by chance at failure_rate > 0)
+                refused.discard(action)
         self._last = None
 
     def chose(self, image: np.ndarray, action: str) -> None:
@@ -47,9 +54,7 @@ class ObservedTransitions:
 
     def refused(self, image: np.ndarray) -> set[str]:
         """The actions after which `image` stayed as it was: the env refused them."""
-        key = _key(image)
-        return {action for (seen, action), after in self._next.items()
-                if seen == key and np.array_equal(after, image)}
+        return self._refused.get(_key(image), set())
 
 
 class Replaying:
