@@ -166,6 +166,21 @@ def test_a_refused_action_is_not_chosen_again_at_the_same_image(setting, monkeyp
         assert action == refused and "avoided" not in info
 
 
+def test_explain_avoids_what_act_avoids_and_act_may_follow(setting, monkeypatch):
+    policy, env, obs = setting
+    refused = "insert red"  # nothing is held: the env refuses it and the image stays
+    agent = ValueGuidedAgent(policy, SimDynamics(env), ORACLE)
+    monkeypatch.setattr(agent, "_decide", lambda reflect, advantages: refused)
+    env.reset(seed=0)
+    first, _ = agent.act(obs, [])
+    after, *_ = env.step(first)
+    later = {**obs, "image": after["image"]}
+    explanation = agent.explain(later, [first])
+    action, info = agent.act(later, [first])
+    assert explanation.action == action != refused and info["avoided"] == refused
+    assert all(path.actions[0] != refused for path in explanation.paths)
+
+
 @pytest.mark.parametrize("replay", [True, False])
 def test_a_proposal_already_tried_at_this_image_never_exits_early_when_replaying(setting, replay):
     policy, env, obs = setting

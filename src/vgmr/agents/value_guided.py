@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -47,6 +47,17 @@ class StepExplanation:
     """(T,) the same after aggregation"""
 
 
+class Reflection(NamedTuple):
+    """One reflection: the action taken and the answer decoded (they differ when the decoded
+    answer was refused), the K paths searched, their Δd (K,) and the K reflect contexts."""
+
+    action: str
+    decoded: str
+    paths: list[ImaginedPath]
+    advantages: np.ndarray
+    contexts: list[Context]
+
+
 class ValueGuidedAgent:
     """`act(obs, history) -> (action, info)`; info records every stage and its wall time."""
 
@@ -70,14 +81,9 @@ class ValueGuidedAgent:
     def _act(self, obs: dict[str, Any], history: list[str]) -> tuple[str, dict[str, Any]]:
         seconds: dict[str, float] = {}
         context = Context(obs["goal_image"], obs["image"], list(history), list(obs["colors"]))
-        width = max(self.config.num_paths, self.config.beam_width)
-        refused = self.observed.refused(obs["image"]) if self.config.avoid_refused else set()
         with timed(seconds, "propose"):
-            proposal = self.policy.propose([context], width=width)[0]
-        proposed = proposal.actions[0]
+            proposed, proposal, refused = self._propose(obs, context)
         info: dict[str, Any] = {"proposed": proposed, "reflected": False, "seconds": seconds}
-        if refused:
-            proposal = _without(proposal, refused)
         # Never confident: a refused proposal, nor, when replaying, one the episode already tried at
         # this very image (it came back here, so reflection should see what that action did).
         tried = self.config.replay_observed and self.observed.next_image(obs["image"], proposed) is not None
@@ -88,23 +94,43 @@ class ValueGuidedAgent:
             info["confidence"] = confidence
             if confidence >= self.trigger.config.threshold:
                 return self._finish(proposed, info, obs)
+        reflection = self._reflect(obs, context, proposal, refused, seconds)
+        if reflection.action != reflection.decoded:
+            info["avoided"] = reflection.decoded
+        info.update(reflected=True, plans=[p.actions for p in reflection.paths],
+                    advantages=[float(a) for a in reflection.advantages])
+        return self._finish(reflection.action, info, obs)
+
+    def _propose(self, obs: dict[str, Any], context: Context) -> tuple[str, Proposal, set[str]]:
+        """The policy's top proposal, its candidates without the actions this image refused
+        (`avoid_refused`: no path starts with one), and those refused actions."""
+        width = max(self.config.num_paths, self.config.beam_width)
+        refused = self.observed.refused(obs["image"]) if self.config.avoid_refused else set()
+        proposal = self.policy.propose([context], width=width)[0]
+        return proposal.actions[0], (_without(proposal, refused) if refused else proposal), refused
+
+    def _reflect(self, obs: dict[str, Any], context: Context, proposal: Proposal, refused: set[str],
+                 seconds: dict[str, float]) -> Reflection:
+        """Search from the proposal's candidates, then decode the K reflect contexts together."""
         paths, advantages, reflect = self._search(obs, context, proposal, seconds)
         with timed(seconds, "decode"):
-            action = self._decide(reflect, advantages)
-        if action in refused:  # no path starts with it: take the best one's first action
-            info["avoided"] = action
-            action = paths[int(np.argmax(advantages))].actions[0]
-        info.update(reflected=True, plans=[p.actions for p in paths], advantages=[float(a) for a in advantages])
-        return self._finish(action, info, obs)
+            decoded = self._decide(reflect, advantages)
+        # A refused answer starts no path: take the best path's first action instead.
+        action = paths[int(np.argmax(advantages))].actions[0] if decoded in refused else decoded
+        return Reflection(action, decoded, paths, advantages, reflect)
 
     def explain(self, obs: dict[str, Any], history: list[str]) -> StepExplanation:
         """One reflecting step (the trigger aside), with what led to its action: the imagined
         paths and their Δd, and the first answer token's distribution under each reflect
-        context and after aggregation (eqs. 3-4)."""
+        context and after aggregation (eqs. 3-4). It observes `obs` as `act` does, so that
+        the memory of the episode (refused actions avoided, seen transitions replayed) is the
+        one `act` would read, and chooses nothing: an `act` at `obs` may follow."""
+        self.observed.observe(obs["image"], history)
         context = Context(obs["goal_image"], obs["image"], list(history), list(obs["colors"]))
-        proposal = self.policy.propose([context], width=max(self.config.num_paths, self.config.beam_width))[0]
-        paths, advantages, reflect = self._search(obs, context, proposal, {})
-        action = self._finish(self._decide(reflect, advantages), {"proposed": proposal.actions[0]}, obs)[0]
+        proposed, proposal, refused = self._propose(obs, context)
+        reflection = self._reflect(obs, context, proposal, refused, {})
+        paths, advantages, reflect = reflection.paths, reflection.advantages, reflection.contexts
+        action = self._finish(reflection.action, {"proposed": proposed}, obs)[0]
         cfg, allowed = self.config, self.policy.allowed_next_tokens(context.colors, [])
         logits = self.policy.next_token_logits(reflect, [[] for _ in reflect])  # (K, V)
         masked = torch.full_like(logits, -torch.inf)  # (K, V)
@@ -112,7 +138,7 @@ class ValueGuidedAgent:
         aggregated = aggregate(masked, torch.as_tensor(advantages), min(cfg.n_base, len(reflect)), cfg.sigma,
                                cfg.alpha1, cfg.alpha2, cfg.gamma, cfg.tie_margin, cfg.plausibility)  # (V,)
         return StepExplanation(
-            proposed=proposal.actions[0], action=action, paths=paths, advantages=advantages,
+            proposed=proposed, action=action, paths=paths, advantages=advantages,
             tokens=self.policy.tokenizer.convert_ids_to_tokens(allowed),
             path_probs=torch.softmax(masked, dim=-1)[:, allowed].numpy(), aggregated=aggregated[allowed].numpy())
 
