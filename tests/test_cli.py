@@ -147,6 +147,10 @@ def test_vgmr_compare_pairs_two_episode_files_by_task(tmp_path, capsys):
     assert main(["compare", str(first), str(second)]) == 0
     assert capsys.readouterr().out.strip() == ("3 shared episodes: ours 67%, bc 0% (+67 points); only ours solves 2, "
                                                "only bc 0, both 0, neither 1; exact McNemar p = 0.5")
+    (tmp_path / "archive").mkdir()
+    episodes(tmp_path / "archive" / "ours.csv", [False, True, False])
+    assert main(["compare", str(tmp_path / "archive" / "ours.csv"), str(first)]) == 0
+    assert capsys.readouterr().out.startswith(f"3 shared episodes: archive/ours 33%, {tmp_path.name}/ours 67%")
     with pytest.raises(SystemExit, match="vgmr compare: no episode file .*missing.csv"):
         main(["compare", str(first), str(tmp_path / "missing.csv")])
     (tmp_path / "other.csv").write_text("task_seed,config,success\n1,0,True\n")

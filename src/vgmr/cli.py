@@ -303,8 +303,19 @@ def compare(args: argparse.Namespace) -> int:
         result = paired_comparison(read_episodes(Path(args.first)), read_episodes(Path(args.second)))
     except ValueError as error:
         raise SystemExit(f"vgmr compare: {error}") from None
-    print(result.describe(Path(args.first).stem, Path(args.second).stem))
+    print(result.describe(*distinct_labels(Path(args.first), Path(args.second))))
     return 0
+
+
+def distinct_labels(first: Path, second: Path) -> tuple[str, str]:
+    """The two files' names without suffix, with as many parent folders as tell them apart
+    (two runs of one method in different results folders share a file name)."""
+    parts = [first.with_suffix("").parts, second.with_suffix("").parts]
+    for depth in range(1, max(map(len, parts)) + 1):
+        labels = tuple("/".join(p[-depth:]) for p in parts)
+        if labels[0] != labels[1]:
+            break
+    return labels
 
 
 def build_parser() -> argparse.ArgumentParser:
