@@ -38,11 +38,10 @@ class ObservedTransitions:
         elif self._last is not None and history[-1] == self._last[1]:
             (before, action), key = self._last, _key(self._last[0])
             self._next[(key, action)] = image.copy()
-            refused = self._refused.setdefault(key, set())
             if np.array_equal(image, before):
-                refused.add(action)
-            else:  # the latest outcome counts, as in `_next` (an action can fail by chance at failure_rate > 0)
-                refused.discard(action)
+                self._refused.setdefault(key, set()).add(action)
+            elif key in self._refused:  # the latest outcome counts, as in `_next` (an action can fail by chance)
+                self._refused[key].discard(action)
         self._last = None
 
     def chose(self, image: np.ndarray, action: str) -> None:
