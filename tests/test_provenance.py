@@ -1,4 +1,4 @@
-"""The git revision a record names: "+dirty" for uncommitted code, not for a run's own outputs;
+"""The git revision a record names: "+dirty" for uncommitted code, not for a run's own outputs or prose;
 records rewritten only when their content changes."""
 
 import json
@@ -12,18 +12,24 @@ def _git(repo, *args):
     subprocess.run(["git", *args], cwd=repo, check=True, capture_output=True)
 
 
-def test_rewritten_outputs_keep_the_revision_clean_and_code_changes_do_not(tmp_path, monkeypatch):
+def test_rewritten_outputs_and_edited_prose_keep_the_revision_clean_and_code_changes_do_not(tmp_path, monkeypatch):
     repo = tmp_path / "clone"
     (repo / "src").mkdir(parents=True)
     (repo / "results").mkdir()
     (repo / "src" / "code.py").write_text("x = 1\n")
     (repo / "results" / "training.json").write_text("{}\n")
+    (repo / "docs").mkdir()
+    (repo / "docs" / "page.md").write_text("one\n")
+    (repo / "README.md").write_text("one\n")
     _git(repo, "init", "-q")
     _git(repo, "add", ".")
     _git(repo, "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "one")
     monkeypatch.setattr(provenance, "REPO_ROOT", repo)
     assert not provenance.git_revision().endswith("+dirty")
     (repo / "results" / "training.json").write_text('{"stages": {}}\n')  # a run rewrote its record
+    assert not provenance.git_revision().endswith("+dirty")
+    (repo / "docs" / "page.md").write_text("two\n")  # prose edited during a run
+    (repo / "README.md").write_text("two\n")
     assert not provenance.git_revision().endswith("+dirty")
     (repo / "src" / "code.py").write_text("x = 2\n")
     assert provenance.git_revision().endswith("+dirty")

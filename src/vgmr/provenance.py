@@ -17,17 +17,21 @@ REPO_ROOT = Path(__file__).resolve().parents[2]
 
 # What a run writes: changes there are its outputs, not changes to the code that made them.
 OUTPUTS = ("results", "figures", "checkpoints")
+# Prose (the docs, every Markdown file): editing it during a run changes nothing the run computes.
+PROSE = ("docs", "*.md")
 
 
 def git_revision() -> str:
     """The commit of the working tree, with "+dirty" when its code has uncommitted changes (files
-    under `OUTPUTS` do not count: a run that rewrites a committed record stays on its revision)."""
+    under `OUTPUTS` do not count: a run that rewrites a committed record stays on its revision;
+    nor does `PROSE`)."""
     try:
         commit = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True, check=True
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", *(f":!{out}" for out in OUTPUTS)],
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+             *(f":!{path}" for path in (*OUTPUTS, *PROSE))],
             cwd=REPO_ROOT, capture_output=True, text=True, check=True,
         ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
