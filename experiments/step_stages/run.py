@@ -11,6 +11,7 @@ one after another, so that their stages compare under the same load:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from collections import Counter
 
@@ -18,34 +19,32 @@ import torch
 
 from vgmr.agents.catalogue import build_agent
 from vgmr.config import load_config
-from vgmr.env import AssemblyEnv, generate_task
+from vgmr.env import generate_task
+from vgmr.evaluation.harness import run_episode
 from vgmr.models.store import CheckpointStore
 from vgmr.seeds import load_seeds
 
 
-def stage_seconds(method: str, dynamics: str, store: CheckpointStore, seeds: list[int],
-                  steps: int) -> tuple[int, float, Counter]:
-    """(steps taken, wall seconds, seconds per stage) of `method` over the first `steps` of each task."""
-    agent = build_agent(method, dynamics, store)
-    stages, wall, taken = Counter(), 0.0, 0
+class _Timed:
+    """An agent that adds up the seconds of each stage its `act` reports, and the wall time."""
+
+    def __init__(self, agent):
+        self.agent, self.stages, self.wall, self.steps = agent, Counter(), 0.0, 0
+
+    def act(self, obs, history):
+        start = time.perf_counter()
+        action, info = self.agent.act(obs, history)
+        self.wall, self.steps = self.wall + time.perf_counter() - start, self.steps + 1
+        self.stages.update(info.get("seconds", {}))
+        return action, info
+
+
+def stage_seconds(method: str, dynamics: str, store: CheckpointStore, seeds: list[int], steps: int) -> _Timed:
+    """`method` over the first `steps` of each task, by the evaluation's own episode loop."""
+    timed = _Timed(build_agent(method, dynamics, store))
     for seed in seeds:
-        task = generate_task(seed)
-        env = AssemblyEnv(task, config=store.config.env)
-        obs, _ = env.reset(seed=seed)
-        history: list[str] = []
-        for _ in range(steps):
-            start = time.perf_counter()
-            action, info = agent.act({**obs, "colors": list(task.colors), "task": task, "state": env.get_state()},
-                                     list(history))
-            wall += time.perf_counter() - start
-            taken += 1
-            stages.update(info.get("seconds", {}))
-            obs, _, done, _, _ = env.step(action)
-            history.append(action)
-            if done:
-                break
-        env.close()
-    return taken, wall, stages
+        run_episode(timed, generate_task(seed), dataclasses.replace(store.config.env, max_steps=steps))
+    return timed
 
 
 def main() -> None:
@@ -60,9 +59,10 @@ def main() -> None:
     store = CheckpointStore(config, "results")
     seeds = load_seeds("tuning")[: args.tasks]
     for method in args.methods.split(","):
-        taken, wall, stages = stage_seconds(method, args.dynamics, store, seeds, args.steps)
-        per_stage = ", ".join(f"{name} {seconds / taken:.3f}" for name, seconds in stages.items())
-        print(f"{method} ({args.dynamics}): {taken} steps, {wall / taken:.3f} s per step ({per_stage})", flush=True)
+        timed = stage_seconds(method, args.dynamics, store, seeds, args.steps)
+        per_stage = ", ".join(f"{name} {seconds / timed.steps:.3f}" for name, seconds in timed.stages.items())
+        print(f"{method} ({args.dynamics}): {timed.steps} steps, {timed.wall / timed.steps:.3f} s per step "
+              f"({per_stage})", flush=True)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,8 @@ def run(repeats: int = 3, paths: tuple[int, ...] = (1, 4, 8)) -> list[tuple[str,
     policy = VLMPolicy(config.vlm, seed=config.seed)
     dynamics = DiffusionDynamics(config.dynamics, seed=config.seed)
     critic = Critic(config.critic, seed=config.seed)
-    reflectvlm = median_seconds(lambda: ReflectVLMAgent(policy, dynamics, config.planner.horizon).act(obs, []), repeats)
+    reflectvlm_agent = ReflectVLMAgent(policy, dynamics, config.planner.horizon)
+    reflectvlm = median_seconds(lambda: reflectvlm_agent.act(obs, []), repeats)
     rows = [(f"ReflectVLM step (H={config.planner.horizon}, one greedy path)", reflectvlm, "s")]
     for k in paths:
         seconds = {}
