@@ -195,3 +195,4 @@ def test_a_proposal_already_tried_at_this_image_never_exits_early_when_replaying
     agent.observed.observe(np.zeros_like(obs["image"]), [*history, proposed])
     action, info = agent.act(obs, history)
     assert info["proposed"] == proposed and info["reflected"] == replay
+    assert info.get("never_confident") == ("tried" if replay else None) and ("confidence" in info) != replay
