@@ -5,10 +5,11 @@ from functools import partial
 from pathlib import Path
 
 import pytest
+import torch
 
 from vgmr.agents import RandomAgent
 from vgmr.config import EnvConfig
-from vgmr.env import Expert, generate_task
+from vgmr.env import Expert, all_actions, generate_task
 from vgmr.evaluation.episode_files import merge_parts, part_path
 from vgmr.evaluation.harness import evaluate, one_step_advantage, record_path, run_episode
 
@@ -34,6 +35,28 @@ def test_revisions_record_true_advantages():
     revisions = json.loads(row["revisions"])
     assert row["reflections"] == ENV.max_steps == len(revisions)
     assert all(r["advantage_final"] == 0 for r in revisions)  # "done" is invalid: no progress
+
+
+class TorchRandomAgent:
+    """Draws its actions from torch's global generator, as the diffusion dynamics draw their noise."""
+
+    def __init__(self):
+        self.actions = []
+
+    def act(self, obs, history):
+        actions = all_actions(obs["colors"])
+        self.actions.append(actions[int(torch.randint(len(actions), ()))])
+        return self.actions[-1], {}
+
+
+def test_an_episode_draws_the_same_whatever_ran_before_it():
+    task = generate_task(2)
+    first, again, other = TorchRandomAgent(), TorchRandomAgent(), TorchRandomAgent()
+    run_episode(first, task, ENV, reset_seed=7)
+    torch.rand(5)  # another episode's draws
+    run_episode(again, task, ENV, reset_seed=7)
+    run_episode(other, task, ENV, reset_seed=8)
+    assert first.actions == again.actions != other.actions
 
 
 def test_one_step_advantage_of_the_expert_is_one():

@@ -39,6 +39,7 @@ from vgmr.env import ActionParseError, AssemblyEnv, Expert, State, Task, generat
 from vgmr.env.rules import transition
 from vgmr.errors import read_json
 from vgmr.evaluation.episode_files import appending, episode_keys, merge_parts, part_path
+from vgmr.models.common import seeded
 from vgmr.provenance import stamp, write_json_atomic
 from vgmr.typed import typed
 
@@ -53,7 +54,16 @@ def one_step_advantage(task: Task, expert: Expert, state: State, action: str) ->
 
 
 def run_episode(agent: Agent, task: Task, env_config: EnvConfig, reset_seed: int = 0) -> dict[str, Any]:
-    """One episode of at most `env_config.max_steps` steps; the row's measured fields."""
+    """One episode of at most `env_config.max_steps` steps; the row's measured fields.
+
+    The episode draws torch's random numbers (the diffusion dynamics' noise) from `reset_seed`,
+    so that it plays the same whichever episodes ran before it in the process: a resumed or
+    split evaluation gives the episodes of an uninterrupted one."""
+    with seeded(reset_seed):
+        return _run_episode(agent, task, env_config, reset_seed)
+
+
+def _run_episode(agent: Agent, task: Task, env_config: EnvConfig, reset_seed: int) -> dict[str, Any]:
     env = AssemblyEnv(task, config=env_config)
     obs, _ = env.reset(seed=reset_seed)
     history: list[str] = []
