@@ -19,7 +19,6 @@ against the runs in `results/default/tuning/`. The shipped `default` models, one
 from __future__ import annotations
 
 import argparse
-import hashlib
 from collections.abc import Sequence
 from typing import Any
 
@@ -31,6 +30,7 @@ from vgmr.agents.value_guided import ValueGuidedAgent
 from vgmr.config import load_config
 from vgmr.evaluation.harness import evaluate
 from vgmr.models.store import CheckpointStore
+from vgmr.planner.observed import image_key
 from vgmr.seeds import load_seeds
 
 
@@ -50,7 +50,7 @@ class _RememberImagined:
 
     def imagine(self, images: np.ndarray, actions: Sequence[str], states: Sequence[Any] | None = None,
                 generator: torch.Generator | None = None) -> np.ndarray:
-        keys = [(hashlib.blake2b(image.tobytes(), digest_size=16).digest(), a) for image, a in zip(images, actions)]
+        keys = [(image_key(image), action) for image, action in zip(images, actions)]
         new = [i for i, key in enumerate(keys) if key not in self.imagined]
         if new:
             fresh = self.dynamics.imagine(images[new], [actions[i] for i in new], generator=generator)

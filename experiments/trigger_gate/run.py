@@ -61,21 +61,22 @@ def main() -> None:
     steps = recorder.steps
     n = len(steps)
     kinds = Counter(step["gate"] for step in steps)
-    reflecting = [s["seconds"] for s in steps if s["reflected"]]
-    exiting = [s["seconds"] for s in steps if not s["reflected"]]
+    reflecting = np.mean([s["seconds"] for s in steps if s["reflected"]])  # seconds of a reflecting step
+    exiting = np.mean([s["seconds"] for s in steps if not s["reflected"]])  # of an early exit
+    reflected = sum(s["reflected"] for s in steps)
     print(f"ours ({args.dynamics}), threshold {config.trigger.threshold}: {args.tasks} tasks, {solved} solved, "
-          f"{n} steps, {len(reflecting) / n:.2f} reflected")
+          f"{n} steps, {reflected / n:.2f} reflected")
     print("steps whose proposal is never confident: " + ", ".join(
         f"{kind} {count / n:.2f}" for kind, count in kinds.items() if kind != "trigger")
         + f"; read by the trigger: {kinds['trigger'] / n:.2f}")
-    print(f"seconds: a reflecting step {np.mean(reflecting):.3f}, an early exit {np.mean(exiting):.3f}")
+    print(f"seconds: a reflecting step {reflecting:.3f}, an early exit {exiting:.3f}")
     confidences = np.array([s["confidence"] for s in steps if s["gate"] == "trigger"])
     forced = n - len(confidences)
     print("| threshold | reflect share on these steps | implied s / step |")
     print("|---|---|---|")
     for threshold in (float(t) for t in args.thresholds.split(",")):
         share = (forced + int((confidences < threshold).sum())) / n
-        implied = share * np.mean(reflecting) + (1 - share) * np.mean(exiting)
+        implied = share * reflecting + (1 - share) * exiting
         print(f"| {threshold:g} | {share:.2f} | {implied:.3f} |")
 
 

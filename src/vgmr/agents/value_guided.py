@@ -87,8 +87,9 @@ class ValueGuidedAgent:
         # Never confident: a refused proposal, nor, when replaying, one the episode already tried at
         # this very image (it came back here, so reflection should see what that action did).
         tried = self.config.replay_observed and self.observed.next_image(obs["image"], proposed) is not None
-        if self.config.use_trigger and (proposed in refused or tried):
-            info["never_confident"] = "refused" if proposed in refused else "tried"
+        never_confident = "refused" if proposed in refused else "tried" if tried else None
+        if self.config.use_trigger and never_confident:
+            info["never_confident"] = never_confident
         elif self.config.use_trigger:
             with timed(seconds, "trigger"):
                 hidden = self.policy.hidden_state([context], [proposed])  # (1, D)

@@ -19,7 +19,8 @@ import torch
 from vgmr.models.dynamics import Dynamics
 
 
-def _key(image: np.ndarray) -> bytes:
+def image_key(image: np.ndarray) -> bytes:
+    """A digest that tells two images apart only when their pixels differ."""
     return hashlib.blake2b(np.ascontiguousarray(image).tobytes(), digest_size=16).digest()
 
 
@@ -36,7 +37,7 @@ class ObservedTransitions:
         if not history:
             self._next, self._refused = {}, {}
         elif self._last is not None and history[-1] == self._last[1]:
-            (before, action), key = self._last, _key(self._last[0])
+            (before, action), key = self._last, image_key(self._last[0])
             self._next[(key, action)] = image.copy()
             if np.array_equal(image, before):
                 self._refused.setdefault(key, set()).add(action)
@@ -49,11 +50,11 @@ class ObservedTransitions:
 
     def next_image(self, image: np.ndarray, action: str) -> np.ndarray | None:
         """The image seen after `action` at `image`, or None if it was not tried there."""
-        return self._next.get((_key(image), action))
+        return self._next.get((image_key(image), action))
 
     def refused(self, image: np.ndarray) -> set[str]:
         """The actions after which `image` stayed as it was: the env refused them."""
-        return self._refused.get(_key(image), set())
+        return self._refused.get(image_key(image), set())
 
 
 class Replaying:
