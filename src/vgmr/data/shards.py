@@ -18,10 +18,10 @@ from pathlib import Path
 from typing import Any
 
 import pyarrow.parquet as pq
-from tqdm.auto import tqdm
 
 from vgmr.data.io import DataError, write_shard
 from vgmr.errors import read_json
+from vgmr.progress import tqdm
 from vgmr.provenance import git_revision, write_json_atomic
 
 MANIFEST, PARAMS = "manifest.json", "params.json"

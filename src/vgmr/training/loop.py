@@ -29,10 +29,10 @@ import torch
 from accelerate import Accelerator
 from safetensors import SafetensorError
 from torch.utils.data import DataLoader, Dataset, Subset
-from tqdm.auto import tqdm
 
 from vgmr.config import TrainConfig
 from vgmr.errors import DEFAULT_ADVICE, InputError, read_json, writing
+from vgmr.progress import tqdm
 from vgmr.provenance import run_info, write_json_atomic
 
 METRICS = ["epoch", "train_loss", "val_loss", "best_val_loss", "seconds"]
