@@ -45,6 +45,17 @@ def test_vgmr_summary_summarises_every_episode_file(tmp_path, capsys):
     assert "| random | none | 2 | 0 (0-" in out and "| mcts |" not in out
 
 
+def test_vgmr_summary_names_a_corrupt_run_record(tmp_path):
+    from vgmr import cli
+
+    pipeline = Pipeline(load_config("smoke", env__max_steps=2), tmp_path)
+    experiments.run_methods(pipeline, [("random", "none")], [0], n_configs=1)
+    record = harness.record_path(experiments.episodes_path(pipeline, "random", "none"))
+    record.write_text("{oops")
+    with pytest.raises(SystemExit, match=f"vgmr summary: {record} is not valid JSON"):
+        cli.main(["summary", "--scale", "smoke", "--results", str(tmp_path)])
+
+
 def test_without_run_missing_nothing_is_evaluated_and_finished_episodes_are_plotted(tmp_path):
     pipeline = Pipeline(load_config("smoke", env__max_steps=2), tmp_path)
     assert experiments.run_methods(pipeline, [("random", "none")], [0, 1], 1, run_missing=False).empty

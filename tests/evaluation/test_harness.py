@@ -140,6 +140,18 @@ def test_a_file_never_mixes_episodes_of_two_configurations(tmp_path):
         run([0, 1, 2], make_record=lambda: threshold)
 
 
+def test_a_corrupt_record_of_a_finished_file_is_named_by_a_warning(tmp_path, capsys):
+    out = tmp_path / "episodes.csv"
+    run = partial(evaluate, partial(RandomAgent, seed=1), "random", "none", [0], 1, out, ENV,
+                  make_record=lambda: {"config": {}})
+    run()
+    record_path(out).write_text("{oops")
+    run()  # nothing left to run, so nothing else reads the record
+    assert f"warning: {record_path(out)} is not valid JSON" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="episodes.run.json is not valid JSON"):
+        evaluate(partial(RandomAgent, seed=1), "random", "none", [0, 1], 1, out, ENV, make_record=lambda: {})
+
+
 def test_an_agent_that_cannot_be_built_leaves_no_record(tmp_path):
     def unavailable():
         raise RuntimeError("no endpoint")

@@ -53,3 +53,13 @@ def test_an_episode_file_is_current_only_with_the_record_it_would_run_with(tmp_p
     assert episode_status(store, episodes)["bc_none.csv"].startswith("stale: no usable run record")
     text, current = report(store, episodes)
     assert not current and "random_none.csv" in text and "missing" in text
+
+
+def test_a_corrupt_run_record_is_named_in_the_status(tmp_path):
+    store = CheckpointStore(load_config("smoke"), tmp_path / "results", shipped=tmp_path / "shipped")
+    episodes = tmp_path / "results" / "smoke" / "episodes"
+    episodes.mkdir(parents=True)
+    (episodes / "random_none.csv").write_text("method\n")
+    record_path(episodes / "random_none.csv").write_text("{oops")
+    status = episode_status(store, episodes)["random_none.csv"]
+    assert status.startswith("stale: no usable run record") and f"{episodes / 'random_none.run.json'}" in status

@@ -31,15 +31,14 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
-from tqdm.auto import tqdm
-
 from vgmr.agents.base import Agent
 from vgmr.config import EnvConfig
 from vgmr.env import ActionParseError, AssemblyEnv, Expert, State, Task, generate_task, parse_action
 from vgmr.env.rules import transition
-from vgmr.errors import read_json
+from vgmr.errors import InputError, read_json
 from vgmr.evaluation.episode_files import appending, episode_keys, merge_parts, part_path
 from vgmr.models.common import seeded
+from vgmr.progress import tqdm
 from vgmr.provenance import stamp, write_json_atomic
 from vgmr.typed import typed
 
@@ -121,6 +120,15 @@ def run_records(out: Path) -> dict[str, Any]:
     return read_json(path, remedy) if path.exists() else {}
 
 
+def warn_unreadable_records(out: Path) -> None:
+    """Say on stderr, naming it, that `out`'s run records cannot be read: an evaluation with no
+    episode left to run reads them for nothing else, and would otherwise pass over them in silence."""
+    try:
+        run_records(out)
+    except InputError as error:
+        print(f"warning: {error}", file=sys.stderr, flush=True)
+
+
 def checked_records(out: Path, method: str, dynamics: str, record: dict[str, Any],
                     has_episodes: bool) -> dict[str, Any] | None:
     """`out`'s run records with `record` added for its `method` × `dynamics` episodes
@@ -191,6 +199,8 @@ def evaluate(
     episodes = [(s, c) for s in task_seeds for c in range(n_configs)][index::count]
     todo = [e for e in episodes if e not in done]
     if not todo:
+        if index == 0:  # one warning for a split evaluation, whose every share finds nothing to do
+            warn_unreadable_records(out)
         return target
     records = None if make_record is None else checked_records(out, method, dynamics, make_record(),
                                                                  has_episodes=bool(in_out))
