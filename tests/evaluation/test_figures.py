@@ -1,6 +1,7 @@
 import json
 
 import pandas as pd
+import pytest
 
 from vgmr.evaluation import figures
 
@@ -44,7 +45,54 @@ def test_the_early_exit_figure_shows_the_papers_values_beside_the_measured_ones(
 def test_the_advantage_histogram_marks_the_papers_mean():
     episodes = pd.DataFrame({"steps": [4], "revisions": [json.dumps([{"advantage_proposed": -1},
                                                                      {"advantage_proposed": 0}])]})
-    axis = figures.advantage_histogram({"ours": episodes}).axes[0]
-    labels = [text.get_text() for text in axis.get_legend().get_texts()]
+    figure = figures.advantage_histogram({"ours": episodes})
+    labels = [text.get_text() for text in figure.legends[0].get_texts()]
     assert sorted(labels) == ["ours: mean -0.50, 50.0 % of steps revised", "paper, ours: mean 0.52"]
-    assert axis.get_title() == "ours: 1 episodes"
+    assert figure.axes[0].get_title() == "ours: 1 episodes"
+
+
+def revised(counts):
+    """One episode of 1000 steps whose revised proposals have these {advantage: count}."""
+    revisions = [{"advantage_proposed": a} for a, n in counts.items() for _ in range(n)]
+    return pd.DataFrame({"steps": [1000], "revisions": [json.dumps(revisions)]})
+
+
+def test_the_advantage_histogram_legend_covers_no_bar():
+    # the shipped models' counts: ours' tallest bar at 0, ReflectVLM's at +1, beside the paper's line
+    runs = {"ours": revised({0: 649, -1: 244, 1: 29}), "reflectvlm": revised({1: 259, 0: 176, -1: 5})}
+    figure = figures.advantage_histogram(runs)
+    figure.canvas.draw()
+    renderer = figure.canvas.get_renderer()
+    legends = [*figure.legends, *(axis.get_legend() for axis in figure.axes if axis.get_legend())]
+    bars = [bar.get_window_extent(renderer) for axis in figure.axes for bar in axis.patches if bar.get_height() > 0]
+    assert bars and not [bar for bar in bars for legend in legends if bar.overlaps(legend.get_window_extent(renderer))]
+
+
+def test_the_revision_table_gives_the_legends_numbers():
+    table = figures.revision_table({"ours": revised({0: 3, -1: 1})})
+    assert table.to_dict("records") == [{"method": "ours", "episodes": 1, "steps": 1000, "revised": 4,
+                                         "revised_share": 0.004, "mean_advantage": -0.25}]
+
+
+def seconds_summary():
+    return pd.DataFrame({"method": ["mcts", "reflectvlm", "ours", "ours_always_reflect"],
+                         "dynamics": ["none", "diffusion", "diffusion", "diffusion"], "n_episodes": 50,
+                         "sec_per_step": [1.9, 0.4, 0.2, 0.8]})
+
+
+def test_the_time_figure_puts_mcts_on_a_log_axis_and_the_ratios_to_reflectvlm_in_their_own_panel():
+    seconds, ratios = figures.seconds_bars(seconds_summary()).axes
+    assert seconds.get_yscale() == "log"
+    assert ratios.get_yscale() == "linear" and "ratio to ReflectVLM" in ratios.get_title()
+    measured = [bar.get_height() for bar in ratios.containers[0]]
+    paper = [bar.get_height() for bar in ratios.containers[1]]
+    assert measured == pytest.approx([1.0, 0.5, 2.0])  # reflectvlm, ours, ours_always_reflect: no MCTS
+    assert paper == pytest.approx([1.0, 10.8 / 19.6, 19.1 / 19.6])
+
+
+def test_the_time_ratios_leave_out_a_dynamics_without_reflectvlm():
+    summary = pd.concat([seconds_summary(), pd.DataFrame([{"method": "ours", "dynamics": "sim", "n_episodes": 50,
+                                                          "sec_per_step": 0.3}])], ignore_index=True)
+    table = figures.step_time_ratios(summary)
+    assert list(zip(table["method"], table["dynamics"])) == [("reflectvlm", "diffusion"), ("ours", "diffusion"),
+                                                             ("ours_always_reflect", "diffusion")]

@@ -1,28 +1,35 @@
-"""The paper's figures from episode CSVs and summaries: matplotlib, PNG + PDF, 95 % intervals."""
+"""The paper's figures from episode CSVs and summaries: matplotlib, PNG + PDF, 95 % intervals.
+
+No backend is chosen here: a Jupyter kernel keeps its inline one, so that a notebook shows
+every figure it saves, and elsewhere matplotlib falls back to Agg when there is no display.
+"""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
 
-matplotlib.use("Agg")  # files only: notebooks and `make figures` run headless
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-from vgmr.evaluation.experiments import PAPER_SECONDS, PAPER_SUCCESS  # noqa: E402
-from vgmr.evaluation.summary import wilson_interval  # noqa: E402
+from vgmr.evaluation.experiments import PAPER_SECONDS, PAPER_SUCCESS
+from vgmr.evaluation.summary import wilson_interval
+from vgmr.progress import in_jupyter
 
 
 def save(figure: plt.Figure, stem: str | Path) -> list[Path]:
-    """Write `stem`.png and `stem`.pdf; the paths."""
+    """Write `stem`.png and `stem`.pdf, show the figure in a Jupyter notebook (its cell's
+    output holds the image), then close it; the paths."""
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
     paths = [stem.with_suffix(".png"), stem.with_suffix(".pdf")]
     for path in paths:
         figure.savefig(path, bbox_inches="tight", dpi=150)
+    if in_jupyter():
+        from IPython.display import display
+
+        display(figure)  # closed next, so the inline backend does not show it a second time
     plt.close(figure)
     return paths
 
@@ -59,17 +66,49 @@ def success_bars(summary: pd.DataFrame, title: str, paper: dict = PAPER_SUCCESS)
     return figure
 
 
+REFERENCE = "reflectvlm"
+"""the method whose time per step Fig. 4a's ratios divide by"""
+
+
+def step_time_ratios(summary: pd.DataFrame, paper: dict = PAPER_SECONDS) -> pd.DataFrame:
+    """Each imagining method's seconds per step over ReflectVLM's at the same dynamics, from
+    `summary`, beside the paper's ratio (NaN where the paper gives none, or for sim dynamics:
+    the paper timed diffusion); MCTS and methods without dynamics are left out."""
+    rows = []
+    for row in summary.itertuples(index=False):
+        reference = summary[(summary["method"] == REFERENCE) & (summary["dynamics"] == row.dynamics)]
+        if row.dynamics == "none" or reference.empty:
+            continue
+        paper_ratio = paper.get(row.method, np.nan) / paper[REFERENCE] if row.dynamics == "diffusion" else np.nan
+        rows.append({"method": row.method, "dynamics": row.dynamics,
+                     "ratio": row.sec_per_step / float(reference["sec_per_step"].iloc[0]), "paper_ratio": paper_ratio})
+    return pd.DataFrame(rows, columns=["method", "dynamics", "ratio", "paper_ratio"])
+
+
 def seconds_bars(summary: pd.DataFrame, paper: dict = PAPER_SECONDS) -> plt.Figure:
-    """Agent decision time per step (Fig. 4a), measured (on a CPU) beside the paper's (GPU) numbers."""
-    figure, axes = plt.subplots(1, 2, figsize=(7, 3))
-    labels = [_label(m, d) for m, d in zip(summary["method"], summary["dynamics"])]
-    axes[0].bar(labels, summary["sec_per_step"], color="tab:blue")
-    axes[0].set_title(f"measured (CPU), mean over {int(summary['n_episodes'].min())}+ episodes", fontsize=9)
-    axes[0].set_ylabel("seconds per step")
-    axes[1].bar(list(paper), list(paper.values()), color="tab:gray")
-    axes[1].set_title("paper (GPU)", fontsize=9)
-    for axis in axes:
-        axis.tick_params(axis="x", labelsize=7, rotation=30)
+    """Fig. 4a: seconds per step of every method on a log axis (MCTS takes 10-100x the others,
+    which a linear axis flattens), measured on a CPU beside the paper's GPU numbers; and, in a
+    panel of their own, the times per step as ratios to ReflectVLM's, beside the paper's ratios."""
+    figure, axes = plt.subplots(1, 2, figsize=(8, 3.2), layout="constrained")
+    x, width = np.arange(len(summary)), 0.4
+    axes[0].bar(x - width / 2, summary["sec_per_step"], width, color="tab:blue", label="measured (CPU)")
+    papers = [paper.get(m, np.nan) if d in ("diffusion", "none") else np.nan
+              for m, d in zip(summary["method"], summary["dynamics"])]
+    axes[0].bar(x + width / 2, papers, width, color="tab:gray", label="paper (GPU)")
+    axes[0].set_xticks(x, [_label(m, d) for m, d in zip(summary["method"], summary["dynamics"])], fontsize=7)
+    axes[0].set_yscale("log")
+    axes[0].set_ylabel("seconds per step (log)")
+    axes[0].set_title(f"mean over {int(summary['n_episodes'].min())}+ episodes", fontsize=9)
+    axes[0].legend(fontsize=7)
+    ratios = step_time_ratios(summary, paper)
+    x = np.arange(len(ratios))
+    axes[1].bar(x - width / 2, ratios["ratio"], width, color="tab:blue", label="measured")
+    axes[1].bar(x + width / 2, ratios["paper_ratio"], width, color="tab:gray", label="paper")
+    axes[1].axhline(1.0, color="black", linewidth=0.8)
+    axes[1].set_xticks(x, [_label(m, d) for m, d in zip(ratios["method"], ratios["dynamics"])], fontsize=7)
+    axes[1].set_ylabel(f"time per step / {REFERENCE}'s")
+    axes[1].set_title("ratio to ReflectVLM" if len(ratios) else "no ReflectVLM run to divide by", fontsize=9)
+    axes[1].legend(fontsize=7)
     return figure
 
 
@@ -83,22 +122,33 @@ PAPER_REVISED_ADVANTAGE_MEAN = 0.52
 """Fig. 4c of the paper: the mean advantage of the proposals that ours revised"""
 
 
+def revision_table(runs: dict[str, pd.DataFrame]) -> pd.DataFrame:
+    """Per method of `runs` ({name: episodes}): its episodes, steps and revised steps, their
+    share of the steps, and the mean true advantage of the proposals revised (NaN: none)."""
+    rows = []
+    for name, episodes in runs.items():
+        values, steps = revision_advantages(episodes), int(episodes["steps"].sum())
+        rows.append({"method": name, "episodes": len(episodes), "steps": steps, "revised": len(values),
+                     "revised_share": len(values) / max(steps, 1),
+                     "mean_advantage": values.mean() if len(values) else float("nan")})
+    return pd.DataFrame(rows, columns=["method", "episodes", "steps", "revised", "revised_share", "mean_advantage"])
+
+
 def advantage_histogram(runs: dict[str, pd.DataFrame]) -> plt.Figure:
     """Fig. 4c: advantage of revised actions per method, with its mean and the share of steps
     revised; the paper's mean for ours as a line (it reports ReflectVLM's histogram as flat)."""
-    figure, axis = plt.subplots(figsize=(4.5, 3.2))
+    # constrained layout makes room for the legend below the axes, where it covers no bar
+    figure, axis = plt.subplots(figsize=(4.5, 3.6), layout="constrained")
     bins = np.arange(-3.5, 2.5, 1.0)
-    for name, episodes in runs.items():
-        values = revision_advantages(episodes)
-        share = len(values) / max(int(episodes["steps"].sum()), 1)
-        mean = values.mean() if len(values) else float("nan")
-        axis.hist(values, bins=bins, alpha=0.5, label=f"{name}: mean {mean:.2f}, {100 * share:.1f} % of steps revised")
+    for row in revision_table(runs).itertuples(index=False):
+        label = f"{row.method}: mean {row.mean_advantage:.2f}, {100 * row.revised_share:.1f} % of steps revised"
+        axis.hist(revision_advantages(runs[row.method]), bins=bins, alpha=0.5, label=label)
     axis.axvline(PAPER_REVISED_ADVANTAGE_MEAN, color="tab:red", linestyle="--",
                  label=f"paper, ours: mean {PAPER_REVISED_ADVANTAGE_MEAN:.2f}")
     axis.set_xlabel("true advantage of the revised proposal (Δd, one step)")
     axis.set_ylabel("revised steps")
     axis.set_title(" / ".join(f"{name}: {len(episodes)} episodes" for name, episodes in runs.items()), fontsize=8)
-    axis.legend(fontsize=7)
+    figure.legend(fontsize=7, loc="outside lower center")
     return figure
 
 
@@ -154,7 +204,8 @@ def imagined_paths_figure(explanation) -> plt.Figure:
             if col < len(path.actions):
                 axis.imshow(path.images[col])
                 axis.set_title(path.actions[col], fontsize=6)
-        axes[row, 0].text(-0.1, 0.5, f"Δd={advantage:.2f}", transform=axes[row, 0].transAxes, ha="right", fontsize=7)
+        axes[row, 0].text(-0.1, 0.5, f"path {row}\nΔd={advantage:.2f}", transform=axes[row, 0].transAxes,
+                          ha="right", fontsize=7)
     return figure
 
 
