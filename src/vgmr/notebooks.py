@@ -9,6 +9,9 @@ At `smoke` the runs are tiny (two eval tasks, short episodes) and the figures go
 
 from __future__ import annotations
 
+import contextlib
+import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +20,7 @@ import zmq
 from traitlets.config import Config as KernelConfig
 
 from vgmr.config import Config, load_config
+from vgmr.progress import MODE_VARIABLE
 
 NOTEBOOKS = Path(__file__).resolve().parents[2] / "notebooks"
 PIPELINE = "pipeline"
@@ -32,7 +36,11 @@ KERNEL = KernelConfig(KernelManager={"transport_encryption": "auto" if zmq.has("
 def run(names: list[str], scale: str, results: str = "results", figures: str | None = None,
         run_missing: bool = True, parameters: dict[str, Any] | None = None) -> list[Path]:
     """Execute `names` in order with scale / results / figures / run_missing (and smoke's small
-    sizes) as parameters, then `parameters` (each must be one the notebook declares)."""
+    sizes) as parameters, then `parameters` (each must be one the notebook declares). A `scale`
+    or `results` among `parameters` stands for the argument, so that the executed copies, the
+    figures and smoke's sizes follow the scale the notebooks run at."""
+    parameters = dict(parameters or {})
+    scale, results = parameters.pop("scale", scale), parameters.pop("results", results)
     figures = figures or (f"{results}/{scale}/figures" if scale == "smoke" else "figures")
     out_dir = Path(results) / scale / "notebooks"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -40,19 +48,34 @@ def run(names: list[str], scale: str, results: str = "results", figures: str | N
     for name in names:
         source = notebook_path(name)
         declared = _parameter_names(source)
-        unknown = sorted(set(parameters or {}) - declared)
+        unknown = sorted(set(parameters) - declared)
         if unknown:
             raise ValueError(f"notebook {name} has no parameter {', '.join(unknown)}; "
                              f"allowed: {', '.join(sorted(declared))}")
         wanted = {"scale": scale, "results": results, "figures": figures, "run_missing": run_missing,
                   **(SMOKE if scale == "smoke" else {})}
-        params = {**{k: v for k, v in wanted.items() if k in declared}, **(parameters or {})}
+        params = {**{k: v for k, v in wanted.items() if k in declared}, **parameters}
         print(f"[notebooks] {name} {params}", flush=True)
         target = out_dir / f"{name}.ipynb"
-        papermill.execute_notebook(str(source), str(target), parameters=params, kernel_name="python3",
-                                   progress_bar=False, cwd=str(NOTEBOOKS.parent), config=KERNEL)
+        with _kernel_environment():
+            papermill.execute_notebook(str(source), str(target), parameters=params, kernel_name="python3",
+                                       progress_bar=False, cwd=str(NOTEBOOKS.parent), config=KERNEL)
         executed.append(target)
     return executed
+
+
+@contextlib.contextmanager
+def _kernel_environment() -> Iterator[None]:
+    """Progress bars of whole lines in the kernels started meanwhile (they inherit the environment):
+    no one watches a papermill kernel, and its executed copy would keep every frame of a redrawn
+    bar. A mode the caller set is kept."""
+    before = os.environ.get(MODE_VARIABLE)
+    os.environ[MODE_VARIABLE] = before or "lines"
+    try:
+        yield
+    finally:
+        if before is None:
+            del os.environ[MODE_VARIABLE]
 
 
 BOOLEANS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
