@@ -45,3 +45,12 @@ def test_a_record_is_rewritten_only_when_more_than_its_stamp_changed(tmp_path):
     assert json.loads(path.read_text())["metrics"] == {"a": 2}
     path.write_text("{not json")
     assert write_record_if_changed(path, {"metrics": {}}) and json.loads(path.read_text()) == {"metrics": {}}
+
+
+def test_the_records_behind_the_readme_and_the_figures_name_clean_revisions():
+    # results/default/episodes and summary.json feed the README's table and every figure
+    root = provenance.REPO_ROOT / "results" / "default"
+    records = [*sorted((root / "episodes").glob("*.run.json")), root / "summary.json"]
+    dirty = [f"{path.name}: {line.strip()}" for path in records for line in path.read_text().splitlines()
+             if "+dirty" in line]
+    assert dirty == []
