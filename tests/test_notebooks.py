@@ -2,6 +2,7 @@
 
 import json
 import os
+from pathlib import Path
 
 import nbformat
 import papermill
@@ -130,3 +131,8 @@ def test_explore_planner_shows_a_step_and_walks_to_the_next(tmp_path):
     check_shown(book)
     walk = book.cells[-1]
     assert images(walk) == 3 and "step 1," in "".join(o.get("text", "") for o in walk.outputs)
+
+
+def test_a_notebook_in_jupyter_works_from_the_repository_root(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # where Jupyter would start the kernel: the notebook's folder
+    assert notebooks.at_repository_root() == notebooks.NOTEBOOKS.parent == Path.cwd().resolve()

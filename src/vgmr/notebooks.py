@@ -99,6 +99,14 @@ def _typed(key: str, text: str, default: Any) -> Any:
         raise ValueError(f"notebook parameter {key}={text!r}; allowed: a {type(default).__name__}") from None
 
 
+def at_repository_root() -> Path:
+    """Work from the repository root, as `vgmr notebook` runs every notebook, so that relative
+    paths (`results`, `figures`) name the same folders in Jupyter, which starts a notebook's
+    kernel in `notebooks/`; the root."""
+    os.chdir(NOTEBOOKS.parent)
+    return NOTEBOOKS.parent
+
+
 def notebook_path(name: str) -> Path:
     source = NOTEBOOKS / f"{name}.ipynb"
     if not source.is_file():
