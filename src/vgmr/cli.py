@@ -260,13 +260,15 @@ def validate(args: argparse.Namespace) -> int:
     """Validation metrics of every trained model; written to <results>/<scale>/validation.json."""
     import json
 
+    from vgmr.evaluation.imagination import table
     from vgmr.evaluation.validation import write_validation
     from vgmr.seeds import load_seeds
     from vgmr.training.pipeline import Pipeline
 
     metrics, out = write_validation(Pipeline(_load_config(args), args.results), load_seeds(args.task_seeds),
-                                    args.limit, args.reflection_states)
-    print(json.dumps(metrics, indent=2))
+                                    args.limit, args.per_task, args.processes)
+    print("\n".join(table(metrics["closed_loop"])))
+    print(json.dumps({k: v for k, v in metrics.items() if k != "closed_loop"}, indent=2))
     print(f"written to {out}")
     return 0
 
@@ -393,8 +395,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task-seeds", default="seeds/heldout.txt",
                    help="held-out train-distribution task seeds for the policies' proposal accuracy")
     p.add_argument("--limit", type=int, default=256, help="validation rows per model at most")
-    p.add_argument("--reflection-states", type=int, default=100,
-                   help="held-out expert states per reflection diagnostic (oracle/critic x sim/diffusion) at most")
+    p.add_argument("--per-task", type=int, default=7,
+                   help="closed-loop states per held-out task for the imagination diagnostics (30 tasks: 210)")
+    p.add_argument("--processes", type=int, default=1,
+                   help="CPU processes of one thread each to split the closed-loop diagnostics over (one a core)")
     _common(p)
     p.set_defaults(run=validate)
     p = commands.add_parser("summary", help="summarise results/<scale>/episodes/*.csv into summary.csv; print it "

@@ -107,6 +107,25 @@ class TriggerConfig:
 
 
 @dataclass
+class ValidityConfig:
+    """The validity model (`vgmr.models.ValidityModel`): ResNet on (current, goal) -> whether the env accepts
+    each action; imagined futures keep the image unchanged where it says the env refuses the action."""
+
+    image_size: int = 96
+    """side of the input images in pixels; derived from env.image_size"""
+    depths: list[int] = field(default_factory=lambda: [2, 2, 2, 2])
+    """basic blocks per stage (the ResNet-18 layout)"""
+    hidden_sizes: list[int] = field(default_factory=lambda: [16, 32, 64, 128])
+    """channels of the four stages"""
+    embedding_size: int = 16
+    """channels of the stem convolution"""
+    threshold: float = 0.5
+    """probability of "accepted" below which an imagined future keeps the current image"""
+
+    INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = ("threshold",)
+
+
+@dataclass
 class DynamicsConfig:
     """The diffusion dynamics (`vgmr.models.DiffusionDynamics`, or InstructPix2Pix at paper scale)."""
 
@@ -133,13 +152,16 @@ class DynamicsConfig:
     """classifier-free guidance on the action; 1 turns it off (one UNet pass per step instead of two)"""
     image_guidance_scale: float = 1.5
     """InstructPix2Pix only: guidance on the current image"""
+    gate_refusals: bool = True
+    """imagine the current image unchanged where the validity model says the env refuses the action, as the env
+    shows it; False: the UNet imagines every action, as the paper's dynamics do"""
     dtype: str = "float32"
     """dtype the UNet samples in: float32 (the same images on every CPU, and faster than bfloat16 on CPUs without
     bfloat16 hardware), bfloat16 (1.5-2.3x faster on CPUs with AVX-512 BF16 / AMX, docs/measurements.md) or
     float16 (GPUs); the pipeline trains float32 weights whatever this says"""
 
     INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = (
-        "num_inference_steps", "guidance_scale", "image_guidance_scale", "dtype")
+        "num_inference_steps", "guidance_scale", "image_guidance_scale", "gate_refusals", "dtype")
 
 
 @dataclass
@@ -154,6 +176,12 @@ class DataConfig:
     """boards (configuration 0 each) whose expert episodes train the vision tower: the first train seeds
     outside the tuning and held-out ones; more boards than the demos, so that reading the stacking
     order generalises to boards never seen (unused when a pre-trained LLaVA is loaded)"""
+    n_validity_tasks: int = 600
+    """boards whose noisy expert episodes (validity_noise_rate) train the validity model: the first train seeds
+    outside the tuning and held-out ones, configurations 0 and 1"""
+    validity_noise_rate: float = 0.5
+    """per step of those episodes, probability of a non-expert action: they wander off the expert's path, into the
+    states (a blocked piece in the hand, a successor in the way) where the env refuses what a policy proposes"""
     demo_failure_rate: float = 0.0
     """epsilon while the expert demonstrates; 0 keeps the demonstrations clean"""
     demo_noise_rate: float = 0.25
@@ -304,6 +332,7 @@ class Config:
     critic: CriticConfig = field(default_factory=CriticConfig)
     trigger: TriggerConfig = field(default_factory=TriggerConfig)
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
+    validity: ValidityConfig = field(default_factory=ValidityConfig)
     data: DataConfig = field(default_factory=DataConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     zero_shot: ZeroShotConfig = field(default_factory=ZeroShotConfig)
@@ -326,6 +355,8 @@ class Config:
     """the critic (MSE on Δd)"""
     train_trigger: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3))
     """the trigger (eq. 6)"""
+    train_validity: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3, schedule="cosine", max_epochs=6))
+    """the validity model (BCE over the task's actions at every stored state)"""
     # Its one epoch takes 1-2 hours on a 2-core CPU: a checkpoint every 200 steps bounds what an
     # interrupted run loses to those steps (a resumed epoch replays the same order).
     train_dynamics: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, lr=2e-4, max_epochs=1,
@@ -362,6 +393,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "train_critic.batch_size": 8, "train_critic.max_epochs": 2,
         "train_trigger.batch_size": 8, "train_trigger.max_epochs": 2,
         "train_dynamics.batch_size": 8, "train_dynamics.max_epochs": 2,
+        "validity.hidden_sizes": [8, 8, 16, 16], "validity.embedding_size": 8, "validity.depths": [1, 1, 1, 1],
+        "data.n_validity_tasks": 4, "train_validity.batch_size": 8, "train_validity.max_epochs": 2,
         "data.horizon": 2, "planner.num_paths": 2, "planner.mcts_simulations": 4,
     },
     "default": {},
@@ -390,7 +423,8 @@ PRESETS: dict[str, dict[str, Any]] = {
 # Fields that must equal another one are derived from it, so each value has one home: the
 # models see the env's images, and the planner imagines the horizon the feedback was trained on.
 DERIVED: dict[str, str] = {"vlm.image_size": "env.image_size", "critic.image_size": "env.image_size",
-                           "dynamics.image_size": "env.image_size", "planner.horizon": "data.horizon"}
+                           "dynamics.image_size": "env.image_size", "validity.image_size": "env.image_size",
+                           "planner.horizon": "data.horizon"}
 
 
 def _derive(config: Config) -> None:

@@ -24,7 +24,8 @@ VALUES = ("critic", "oracle")
 DTYPES = ("float32", "bfloat16", "float16")
 PREDICTION_TYPES = ("epsilon", "v_prediction", "sample", "change")
 DESCRIBE_SOURCES = ("demos", "perception")
-TRAIN_SECTIONS = ("train_vision", "train_policy", "train_posttrain", "train_critic", "train_trigger", "train_dynamics")
+TRAIN_SECTIONS = ("train_vision", "train_policy", "train_posttrain", "train_critic", "train_trigger", "train_dynamics",
+                  "train_validity")
 
 Bound = tuple[Callable[[Any], bool], str]
 
@@ -53,7 +54,7 @@ ABOVE_ZERO: Bound = (lambda v: v > 0), "> 0"
 
 FREE = {"vlm.pretrained_dir", "dynamics.pretrained_dir", "zero_shot.model", "planner.sigma", "planner.use_trigger",
         "planner.avoid_refused", "planner.replay_observed",
-        "planner.batched"}
+        "planner.batched", "dynamics.gate_refusals"}
 """fields any value of their type fits (paths, a name, a threshold on Δd, switches)"""
 
 TRAIN_BOUNDS: dict[str, Bound] = {
@@ -79,11 +80,13 @@ BOUNDS: dict[str, Bound] = {
     "dynamics.block_out_channels": _sizes(), "dynamics.prediction_type": _one_of(PREDICTION_TYPES),
     "dynamics.cond_dropout": _rate(high_open=True), "dynamics.guidance_scale": _at_least(1),
     "dynamics.image_guidance_scale": _at_least(1), "dynamics.dtype": _one_of(DTYPES),
+    "validity.image_size": POSITIVE, "validity.depths": _sizes(), "validity.hidden_sizes": _sizes(),
+    "validity.embedding_size": POSITIVE, "validity.threshold": _rate(low_open=True, high_open=True),
     **{f"data.{name}": POSITIVE for name in ("n_train_tasks", "n_configs", "n_perception_tasks", "n_rollout_tasks",
-                                             "n_rollout_configs", "horizon", "shard_size")},
+                                             "n_rollout_configs", "horizon", "shard_size", "n_validity_tasks")},
     **{f"data.{name}": _rate() for name in ("branch_rate", "p_learner", "describe_rate", "plan_noise_rate")},
     **{f"data.{name}": _rate(high_open=True) for name in ("demo_failure_rate", "demo_noise_rate", "demo_retry_rate",
-                                                          "branch_failure_rate")},
+                                                          "branch_failure_rate", "validity_noise_rate")},
     "data.history_len": NON_NEGATIVE, "data.describe_source": _one_of(DESCRIBE_SOURCES),
     "data.replay_rate": _rate(low_open=True),
     **{f"planner.{name}": POSITIVE for name in ("num_paths", "beam_width", "horizon", "n_base", "mcts_simulations")},

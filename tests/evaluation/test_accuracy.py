@@ -37,7 +37,8 @@ def test_reflection_accuracy_separates_search_from_decoding():
     cfg = load_config("smoke")
     planner = dataclasses.replace(cfg.planner, value="oracle", use_trigger=False)
     agent = ValueGuidedAgent(VLMPolicy(cfg.vlm), SimDynamics(image_size=cfg.env.image_size), planner)
-    result = reflection_accuracy(agent, [0], 1, level="medium", image_size=cfg.env.image_size)
+    steps = list(expert_steps([0], 1, level="medium", image_size=cfg.env.image_size))
+    result = reflection_accuracy(agent, steps)
     task = generate_task(0, level="medium")
     assert sum(result[f"n_{k}"] for k in ("held", "pick", "unblock")) == len(Expert(task).plan(State.initial(task)))
     assert all(0 <= result[f"{name}_all"] <= 1 for name in ("proposal", "reflected", "best_path", "in_paths"))
@@ -45,10 +46,10 @@ def test_reflection_accuracy_separates_search_from_decoding():
     # the oracle's value is the truth: it orders every pair of paths right
     assert result["n_pairs"] == 0 or result["ranking_accuracy"] == 1
     assert result["reflected_optimal"] - result["proposal_optimal"] == pytest.approx(result["fixed"] - result["broke"])
-    assert reflection_accuracy(agent, [0], 1, level="medium", image_size=cfg.env.image_size, max_states=3)["n"] == 3
+    assert reflection_accuracy(agent, steps[:3])["n"] == 3
     triggered = dataclasses.replace(planner, use_trigger=True)
     with pytest.raises(ValueError, match="use_trigger=False"):
-        reflection_accuracy(ValueGuidedAgent(agent.policy, agent.dynamics, triggered, trigger=object()), [0], 1)
+        reflection_accuracy(ValueGuidedAgent(agent.policy, agent.dynamics, triggered, trigger=object()), steps)
 
 
 class _Describer:

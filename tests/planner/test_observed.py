@@ -13,7 +13,7 @@ class CountingDynamics:
     def __init__(self):
         self.asked = []
 
-    def imagine(self, images, actions, states=None, generator=None):
+    def imagine(self, images, actions, states=None, generator=None, goal_images=None):
         self.asked += list(actions)
         return np.stack([OTHER] * len(actions))
 

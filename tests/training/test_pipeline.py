@@ -7,6 +7,7 @@ import torch
 
 from vgmr.config import load_config
 from vgmr.data import DataError, ImageDataset, load_manifest
+from vgmr.models import RefusalGate
 from vgmr.models.common import CONFIG_FILE
 from vgmr.training.pipeline import STAGES, Pipeline
 from vgmr.training.policy import seeded_share
@@ -41,14 +42,18 @@ def test_a_second_run_skips_every_stage(trained):
 def test_inference_settings_retrain_nothing_and_reach_the_loaded_models(trained):
     outputs = sorted(p for p in trained.root.rglob("*") if p.is_file())
     stamps = {p: p.stat().st_mtime_ns for p in outputs}
-    config = load_config("smoke", trigger__threshold=0.9, vlm__num_candidates=2,
+    config = load_config("smoke", trigger__threshold=0.9, vlm__num_candidates=2, validity__threshold=0.7,
                          dynamics__num_inference_steps=2, dynamics__guidance_scale=3.0, dynamics__dtype="bfloat16")
     retuned = Pipeline(config, results=trained.root.parent)
     for stage in STAGES:
         retuned.run(stage)
     assert {p: p.stat().st_mtime_ns for p in outputs} == stamps  # nothing retrained
     assert json.loads((trained.checkpoint("dynamics") / "best" / CONFIG_FILE).read_text())["dtype"] == "float32"
-    dynamics = retuned.load_dynamics()
+    gated = retuned.load_dynamics()
+    assert isinstance(gated, RefusalGate) and gated.validity.config.threshold == 0.7
+    assert not isinstance(Pipeline(load_config("smoke", dynamics__gate_refusals=False), trained.root.parent)
+                          .load_dynamics(), RefusalGate)
+    dynamics = gated.dynamics
     assert (dynamics.config.num_inference_steps, dynamics.config.guidance_scale) == (2, 3.0)
     assert dynamics.unet.dtype == torch.bfloat16  # trained float32 (above), sampled in the run's dtype
     assert retuned.load_policy("posttrain").config.num_candidates == 2
@@ -123,23 +128,21 @@ def test_the_validate_command_writes_every_model_s_metrics(trained, tmp_path):
     seeds = tmp_path / "seeds.txt"
     seeds.write_text("1900\n")
     assert main(["validate", "--scale", "smoke", "--results", str(trained.root.parent), "--task-seeds", str(seeds),
-                 "--limit", "8", "--reflection-states", "8"]) == 0
+                 "--limit", "8", "--per-task", "3"]) == 0
     report = json.loads((trained.root / "validation.json").read_text())
     metrics = report["metrics"]
-    reflections = {f"reflection_{value}_{dynamics}"
-                   for value in ("oracle", "critic") for dynamics in ("sim", "diffusion")}
-    assert report["git_revision"] and set(metrics) == {"pretrain", "posttrain", "reflectvlm", *reflections,
+    assert report["git_revision"] and set(metrics) == {"pretrain", "posttrain", "reflectvlm", "closed_loop",
                                                       "feedback_sensitivity", "describe_pretrain", "describe_posttrain",
                                                       "vision", "critic", "trigger", "dynamics"}
     assert all(0 <= value <= 1 for value in metrics["vision"].values() if value == value)  # nan: no blockers
     assert metrics["describe_pretrain"]["n"] == metrics["pretrain"]["n_held"] + metrics["pretrain"]["n_pick"] + \
         metrics["pretrain"]["n_unblock"]
     assert 0 <= metrics["pretrain"]["all"] <= 1 and metrics["critic"]["mae"] >= 0
-    for name in reflections:
-        reflection = metrics[name]
-        assert 0 <= reflection["reflected_all"] <= 1 and reflection["best_path_all"] <= reflection["in_paths_all"]
-        assert reflection["n"] == 8  # --limit states
-    assert metrics["reflection_oracle_sim"]["n_pairs"] == 0 or metrics["reflection_oracle_sim"]["ranking_accuracy"] == 1
+    closed_loop = metrics["closed_loop"]
+    assert 1 <= closed_loop["states"] <= 3  # --per-task states of the one task
+    for value in ("oracle", "critic"):
+        for futures in ("sim", "diffusion"):
+            assert 0 <= closed_loop[f"reflection_{value}_{futures}"]["reflected_optimal"] <= 1
     assert 0 <= metrics["trigger"]["precision"] <= 1 and 0 <= metrics["trigger"]["recall"] <= 1
     dynamics = metrics["dynamics"]
     assert dynamics["n_futures"] == 8 and 0 < dynamics["psnr_next"] < 100
@@ -148,8 +151,9 @@ def test_the_validate_command_writes_every_model_s_metrics(trained, tmp_path):
 
 def test_the_training_record_lists_every_stage_with_its_time(trained):
     record = json.loads(trained.write_record().read_text())
-    assert set(record["stages"]) == {"data/demos", "data/perception", "data/rollouts", "data/trigger", "vision",
-                                     "pretrain", "posttrain", "reflectvlm", "critic", "trigger", "dynamics"}
+    assert set(record["stages"]) == {"data/demos", "data/perception", "data/rollouts", "data/trigger",
+                                     "data/validity", "vision", "pretrain", "posttrain", "reflectvlm", "critic",
+                                     "trigger", "dynamics", "validity"}
     pretrain = record["stages"]["pretrain"]
     assert pretrain["seconds"] > 0 and len(pretrain["epochs"]) == pretrain["result"]["epochs"] == 2
     assert record["stages"]["data/demos"]["rows"]["demos"] > 0 and record["git_revision"]

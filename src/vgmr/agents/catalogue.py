@@ -47,15 +47,18 @@ class MethodSpec:
     def planner_config(self, base: PlannerConfig) -> PlannerConfig:
         return dataclasses.replace(base, **self.planner)
 
-    def stages(self, base: PlannerConfig, dynamics: str) -> list[str]:
-        """The training stages whose checkpoints the agent loads."""
+    def stages(self, base: PlannerConfig, dynamics: str, gate_refusals: bool) -> list[str]:
+        """The training stages whose checkpoints the agent loads (the validity model's with the
+        diffusion dynamics when `gate_refusals`)."""
         planner = self.planner_config(base)
         value_guided = self.build is _value_guided
+        diffusion = self.imagines and dynamics == "diffusion"
         return [
             *([self.policy] if self.policy else []),
             *(["critic"] if value_guided and planner.value == "critic" else []),
             *(["trigger"] if value_guided and planner.use_trigger else []),
-            *(["dynamics"] if self.imagines and dynamics == "diffusion" else []),
+            *(["dynamics"] if diffusion else []),
+            *(["validity"] if diffusion and gate_refusals else []),
         ]
 
 
@@ -142,7 +145,7 @@ def build_agent(method: str, dynamics: str, store: CheckpointStore, seed: int = 
 
 # The config section of each stage's model (its inference fields reach the loaded model).
 MODEL_SECTIONS = {"pretrain": "vlm", "posttrain": "vlm", "reflectvlm": "vlm", "critic": "critic",
-                  "trigger": "trigger", "dynamics": "dynamics"}
+                  "trigger": "trigger", "dynamics": "dynamics", "validity": "validity"}
 
 
 def agent_record(method: str, dynamics: str, store: CheckpointStore, seed: int = 0) -> dict:
@@ -153,7 +156,7 @@ def agent_record(method: str, dynamics: str, store: CheckpointStore, seed: int =
     spec = method_spec(method, dynamics)
     config = store.config.to_dict()
     config["planner"] = dataclasses.asdict(spec.planner_config(store.config.planner))
-    stages = spec.stages(store.config.planner, dynamics)
+    stages = spec.stages(store.config.planner, dynamics, store.config.dynamics.gate_refusals)
     sections = {"env", *(MODEL_SECTIONS[stage] for stage in stages)}
     if spec.reads_planner:
         sections.add("planner")

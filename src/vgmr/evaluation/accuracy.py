@@ -90,40 +90,52 @@ def proposal_accuracy(policy: VLMPolicy, seeds: Iterable[int], n_configs: int, l
     return {**_shares(right, total), **optimal_shares, **{f"n_{kind}": total[kind] for kind in KINDS}}
 
 
-def reflection_accuracy(agent: ValueGuidedAgent, seeds: Iterable[int], n_configs: int, level: str = "hard",
-                        image_size: int = 96, max_states: int | None = None) -> dict[str, float]:
-    """What reflection makes of its search, on the expert's states, reflecting on every step.
+def reflection_counts(agent: ValueGuidedAgent, step: ExpertStep) -> Counter:
+    """What one reflection at `step` made of its proposal: counts of `n` (1), `proposal_optimal` and
+    `reflected_optimal` (one step closer to the goal, as the expert's action is), `broke` (an optimal
+    proposal replaced by a non-optimal action) and `fixed` (the reverse). Build `agent` with
+    use_trigger=False."""
+    return _reflect(agent, step)[1]
+
+
+def _reflect(agent: ValueGuidedAgent, step: ExpertStep) -> tuple[dict[str, Any], Counter]:
+    """The agent's step info at `step`, and `reflection_counts` of it."""
+    _, info = agent.act(step.obs, step.history)
+    task, state = step.obs["task"], step.obs["state"]
+    expert = Expert(task)
+    was, now = (one_step_advantage(task, expert, state, info[key]) == 1 for key in ("proposed", "final"))
+    return info, Counter(n=1, proposal_optimal=was, reflected_optimal=now, broke=was and not now, fixed=now and not was)
+
+
+def reflection_accuracy(agent: ValueGuidedAgent, steps: Iterable[ExpertStep]) -> dict[str, float]:
+    """What reflection makes of its search at `steps` (e.g. `expert_steps`), reflecting on every step.
 
     Per decision kind (and "all"), the share of states where the expert's action is
     `proposal_*` the agent's proposal, `reflected_*` its final action, `best_path_*` the
     first action of the path with the highest Δd, and `in_paths_*` the first action of
     any path. With the oracle value, best_path is what reflection could reach by reading
-    the feedback right. Over all states: `proposal_optimal` and `reflected_optimal` (one
-    step closer to the goal, as the expert's action is), `broke` (an optimal proposal
-    replaced by a non-optimal action) and `fixed` (the reverse), and `ranking_accuracy`:
-    over the pairs of paths whose true Δd differ, the share that the agent's value orders
-    as the truth does (the critic reads the futures the agent's dynamics imagined).
-    At most `max_states` states (all when None). Build `agent` with use_trigger=False.
+    the feedback right. Over all states: the shares of `reflection_counts`, and
+    `ranking_accuracy`: over the pairs of paths whose true Δd differ, the share that the
+    agent's value orders as the truth does (the critic reads the futures the agent's
+    dynamics imagined). Build `agent` with use_trigger=False.
     """
     if agent.config.use_trigger:
         raise ValueError("reflection_accuracy needs an agent with use_trigger=False (it measures every step)")
     counts = {name: Counter() for name in ("proposal", "reflected", "best_path", "in_paths")}
     total, changes, pairs = Counter(), Counter(), Counter()
-    for step in islice(expert_steps(seeds, n_configs, level, image_size), max_states):
-        _, info = agent.act(step.obs, step.history)
+    for step in steps:
+        info, change = _reflect(agent, step)
         firsts = [plan[0] for plan in info["plans"]]
         best = firsts[int(np.argmax(info["advantages"]))]  # ties: the earlier (more probable) path
         for name, right in (("proposal", info["proposed"] == step.action), ("reflected", info["final"] == step.action),
                             ("best_path", best == step.action), ("in_paths", step.action in firsts)):
             counts[name][step.kind] += right
         total[step.kind] += 1
+        changes.update(change)
         task, state = step.obs["task"], step.obs["state"]
         expert = Expert(task)
-        was, now = (one_step_advantage(task, expert, state, info[key]) == 1 for key in ("proposed", "final"))
-        changes.update({"proposal_optimal": was, "reflected_optimal": now, "broke": was and not now,
-                        "fixed": now and not was})
         pairs.update(ranked_pairs(info["advantages"], [true_advantage(expert, state, plan) for plan in info["plans"]]))
-    n = sum(total.values())
+    n = changes["n"]
     result = {f"{name}_{kind}": share
               for name, right in counts.items() for kind, share in _shares(right, total).items()}
     result.update({name: changes[name] / max(n, 1)

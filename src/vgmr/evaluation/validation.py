@@ -103,15 +103,15 @@ def dynamics_metrics(dynamics: Dynamics, critic: Critic, transitions: dict[str, 
             "n_transitions": len(next_frames), "n_futures": len(imagined)}
 
 
-def write_validation(pipeline: Any, task_seeds: Sequence[int], limit: int = 256,
-                     reflection_states: int = 100) -> tuple[dict, Path]:
+def write_validation(pipeline: Any, task_seeds: Sequence[int], limit: int = 256, per_task: int = 7,
+                     processes: int = 1) -> tuple[dict, Path]:
     """`validate_pipeline`, saved with the config, revision and seeds as <results>/<scale>/validation.json."""
     from vgmr.provenance import run_info, write_record_if_changed
 
-    metrics = validate_pipeline(pipeline, task_seeds, limit=limit, reflection_states=reflection_states)
+    metrics = validate_pipeline(pipeline, task_seeds, limit=limit, per_task=per_task, processes=processes)
     out = pipeline.root / "validation.json"
     write_record_if_changed(out, run_info(pipeline.config, metrics=metrics, task_seeds=list(task_seeds), limit=limit,
-                                          reflection_states=reflection_states))
+                                          per_task=per_task))
     return metrics, out
 
 
@@ -121,56 +121,66 @@ def _pearson(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.corrcoef(x, y)[0, 1])
 
 
-def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 256,
-                      reflection_states: int = 100) -> dict[str, dict[str, float]]:
-    """Every model of a trained pipeline on its held-out data: proposal accuracy of the three
-    policies on `heldout_seeds` (configuration 0), how well the pre- and post-trained ones
-    describe those states ("describe_<policy>", when trained to), what the pre-trained vision
-    tower's head reads there ("vision", when the vision stage ran), the post-trained policy's
-    reflection there on every step ("reflection_<value>_<dynamics>", the oracle's and the critic's
-    Δd on simulated and imagined futures, at most `reflection_states` states each), and whether its reflect
-    prompt reads the feedback ("feedback_sensitivity"); the critic, the trigger and the dynamics
-    on their validation splits (at most `limit` rows each)."""
+def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 256, per_task: int = 7,
+                      processes: int = 1) -> dict[str, dict[str, Any]]:
+    """Every model of a trained pipeline on held-out data.
+
+    On `heldout_seeds` (configuration 0): the proposal accuracy of the three policies on the
+    expert's states, how well the pre- and post-trained ones describe those states
+    ("describe_<policy>", when trained to), what the pre-trained vision tower's head reads there
+    ("vision", when the vision stage ran), whether the reflect prompt reads the feedback
+    ("feedback_sensitivity"), and the imagination diagnostics of `vgmr.evaluation.imagination`
+    on the post-trained policy's own closed-loop states ("closed_loop": `per_task` states a task,
+    split over `processes`). Where the pipeline's datasets are on the disk, the critic, the
+    trigger and the dynamics on their validation splits (at most `limit` rows each); a fresh
+    clone has the shipped models but not their data, and skips those ("skipped")."""
     from vgmr.agents.value_guided import ValueGuidedAgent
-    from vgmr.evaluation.accuracy import (
-        describe_accuracy,
-        feedback_sensitivity,
-        proposal_accuracy,
-        reflection_accuracy,
-        vision_accuracy,
-    )
+    from vgmr.evaluation.accuracy import describe_accuracy, feedback_sensitivity, proposal_accuracy, vision_accuracy
+    from vgmr.evaluation.imagination import closed_loop_diagnostics
     from vgmr.models.dynamics import SimDynamics
-    from vgmr.training import components
 
     cfg = pipeline.config
     policies = {name: pipeline.load_policy(name) for name in ("pretrain", "posttrain", "reflectvlm")}
-    metrics = {name: proposal_accuracy(policy, heldout_seeds, 1, cfg.env.level, cfg.env.image_size)
-               for name, policy in policies.items()}
+    metrics: dict[str, Any] = {name: proposal_accuracy(policy, heldout_seeds, 1, cfg.env.level, cfg.env.image_size)
+                               for name, policy in policies.items()}
     if cfg.data.describe_rate > 0:  # what the vision tower reads off the images
         for name in ("pretrain", "posttrain"):
             metrics[f"describe_{name}"] = describe_accuracy(policies[name], heldout_seeds, 1, cfg.env.level,
                                                             cfg.env.image_size)
     if pipeline.uses_vision_stage():
         metrics["vision"] = vision_accuracy(pipeline.load_vision(), heldout_seeds, 1, cfg.env.level, cfg.env.image_size)
-    critic, imagined = pipeline.load_critic(), pipeline.load_dynamics()
-    where = dict(seeds=heldout_seeds, n_configs=1, level=cfg.env.level, image_size=cfg.env.image_size,
-                 max_states=reflection_states)
-    for dynamics_name, dynamics in (("sim", SimDynamics(image_size=cfg.env.image_size)), ("diffusion", imagined)):
-        for value in ("oracle", "critic"):
-            agent = ValueGuidedAgent(policies["posttrain"], dynamics,
-                                     dataclasses.replace(cfg.planner, value=value, use_trigger=False), critic=critic)
-            metrics[f"reflection_{value}_{dynamics_name}"] = reflection_accuracy(agent, **where)
-            if value == "oracle" and dynamics_name == "sim":
-                metrics["feedback_sensitivity"] = feedback_sensitivity(agent, **where)
+    oracle_sim = ValueGuidedAgent(policies["posttrain"], SimDynamics(image_size=cfg.env.image_size),
+                                  dataclasses.replace(cfg.planner, value="oracle", use_trigger=False))
+    metrics["feedback_sensitivity"] = feedback_sensitivity(oracle_sim, heldout_seeds, 1, cfg.env.level,
+                                                           cfg.env.image_size, max_states=per_task * len(heldout_seeds))
+    metrics["closed_loop"] = closed_loop_diagnostics(cfg, str(pipeline.root.parent), list(heldout_seeds), per_task,
+                                                     processes)
+    missing = [name for name in ("demos", "rollouts", "trigger")
+               if not (pipeline.data_dir(name) / "manifest.json").is_file()]
+    if missing:
+        metrics["skipped"] = {"datasets_missing": missing,
+                              "why": "the critic, trigger and dynamics validation splits need the datasets they were "
+                                     "trained on; `vgmr train all` collects them"}
+        return metrics
+    return {**metrics, **_split_metrics(pipeline, limit)}
+
+
+def _split_metrics(pipeline: Any, limit: int) -> dict[str, dict[str, float]]:
+    """The critic, the trigger and the dynamics on their validation splits (at most `limit` rows each)."""
+    from vgmr.training import components
+
+    cfg = pipeline.config
+    critic = pipeline.load_critic()
     sources = [pipeline.data_dir(name) / "critic" for name in ("demos", "rollouts")]
     critic_rows = components.stack_rows(validation_rows(
         components.image_rows(sources, "critic", components.CRITIC_COLUMNS), cfg.train_critic, cfg.seed, limit))
-    metrics["critic"] = critic_metrics(critic, critic_rows)
+    metrics = {"critic": critic_metrics(critic, critic_rows)}
     hidden, labels = components.trigger_tensors(pipeline.data_dir("trigger") / "trigger")
     _, val = split_indices(len(labels), cfg.train_trigger.val_fraction, cfg.seed)
     metrics["trigger"] = trigger_metrics(pipeline.load_trigger(), hidden[val], labels[val])
     sources = [pipeline.data_dir(name) / "dynamics" for name in ("demos", "rollouts")]
     transitions = components.stack_rows(validation_rows(
         components.image_rows(sources, "dynamics", components.DYNAMICS_COLUMNS), cfg.train_dynamics, cfg.seed, limit))
-    metrics["dynamics"] = dynamics_metrics(imagined, critic, transitions, critic_rows)
+    # the UNet alone: its validation rows carry no goal images for the validity model to read
+    metrics["dynamics"] = dynamics_metrics(pipeline.load_dynamics(gate=False), critic, transitions, critic_rows)
     return metrics

@@ -5,7 +5,8 @@
 - `InstructPix2PixDynamics` (`dynamics_ip2p.py`): the paper's InstructPix2Pix, loaded locally.
 
 Images are uint8 arrays (B, H, W, 3); one action (text) per image; one step per call, so an
-H-step future is H calls. Learned models ignore `states`; the simulator needs them.
+H-step future is H calls. Learned models ignore `states`; the simulator needs them. The goal
+images go along for a model that reads them (`vgmr.models.validity.RefusalGate`); the others ignore them.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ class Dynamics(Protocol):
     """Predicts the next image of each (image, action) pair."""
 
     def imagine(self, images: np.ndarray, actions: Sequence[str], states: Sequence[Any] | None = None,
-                generator: torch.Generator | None = None) -> np.ndarray:
+                generator: torch.Generator | None = None, goal_images: np.ndarray | None = None) -> np.ndarray:
         """uint8 (B, H, W, 3) images and B actions -> uint8 (B, H, W, 3) next images."""
         ...
 
@@ -89,7 +90,7 @@ class SimDynamics:
         return np.stack([self.env.render_state(state) for state in states])
 
     def imagine(self, images: np.ndarray, actions: Sequence[str], states: Sequence[Any] | None = None,
-                generator: torch.Generator | None = None) -> np.ndarray:
+                generator: torch.Generator | None = None, goal_images: np.ndarray | None = None) -> np.ndarray:
         if states is None:
             raise ValueError("SimDynamics.imagine needs the states behind the images (states=...)")
         return self.render(self.transition(states, actions))
@@ -179,7 +180,7 @@ class DiffusionDynamics:
 
     @torch.no_grad()
     def imagine(self, images: np.ndarray, actions: Sequence[str], states: Sequence[Any] | None = None,
-                generator: torch.Generator | None = None) -> np.ndarray:
+                generator: torch.Generator | None = None, goal_images: np.ndarray | None = None) -> np.ndarray:
         """DDIM sampling in `num_inference_steps` steps, guided by `guidance_scale` when > 1."""
         current = to_float_images(images, self.device)  # (B, 3, H, W)
         if len(actions) != current.shape[0]:

@@ -49,7 +49,7 @@ class InstructPix2PixDynamics:
 
     @torch.no_grad()
     def imagine(self, images: np.ndarray, actions: Sequence[str], states: Sequence[Any] | None = None,
-                generator: torch.Generator | None = None) -> np.ndarray:
+                generator: torch.Generator | None = None, goal_images: np.ndarray | None = None) -> np.ndarray:
         """Edit each current image (uint8 (B, H, W, 3)) by its action text; same size out."""
         if len(actions) != len(images):
             raise ValueError(f"{len(actions)} actions for {len(images)} images")

@@ -29,6 +29,7 @@ from vgmr.errors import InputError, read_json
 from vgmr.models.critic import Critic
 from vgmr.models.dynamics import DiffusionDynamics
 from vgmr.models.trigger import Trigger
+from vgmr.models.validity import RefusalGate, ValidityModel
 from vgmr.models.vlm import VLMPolicy
 from vgmr.provenance import REPO_ROOT
 
@@ -107,9 +108,18 @@ class CheckpointStore:
         trigger.config = with_inference_fields(trigger.config, self.config.trigger)
         return trigger
 
-    def load_dynamics(self) -> DiffusionDynamics:
-        """The trained dynamics, sampling with this configuration's steps, guidance and dtype."""
-        return self._load("dynamics", functools.partial(DiffusionDynamics.from_pretrained, run=self.config.dynamics))
+    def load_dynamics(self, gate: bool | None = None) -> DiffusionDynamics | RefusalGate:
+        """The trained dynamics, sampling with this configuration's steps, guidance and dtype; behind
+        the validity model's gate when `gate` (by default `dynamics.gate_refusals`) is on."""
+        dynamics = self._load("dynamics", functools.partial(DiffusionDynamics.from_pretrained, run=self.config.dynamics))
+        gate = self.config.dynamics.gate_refusals if gate is None else gate
+        return RefusalGate(dynamics, self.load_validity()) if gate else dynamics
+
+    def load_validity(self) -> ValidityModel:
+        """The trained validity model, deciding at this configuration's threshold."""
+        model = self._load("validity", ValidityModel.from_pretrained)
+        model.config = with_inference_fields(model.config, self.config.validity)
+        return model
 
     def _load(self, stage: str, loader: Callable[[Path], T]) -> T:
         """`loader(best)` after checking that every weight file of `best/` holds finite values; a

@@ -64,14 +64,15 @@ class Replaying:
         self.dynamics, self.observed = dynamics, observed
 
     def imagine(self, images: np.ndarray, actions: Sequence[str], states: Sequence[Any] | None = None,
-                generator: torch.Generator | None = None) -> np.ndarray:
+                generator: torch.Generator | None = None, goal_images: np.ndarray | None = None) -> np.ndarray:
         seen = [self.observed.next_image(image, action) for image, action in zip(images, actions)]
         unseen = [i for i, after in enumerate(seen) if after is None]
         out = np.empty_like(images)  # (B, H, W, 3)
         if unseen:
             out[unseen] = self.dynamics.imagine(images[unseen], [actions[i] for i in unseen],
                                                 None if states is None else [states[i] for i in unseen],
-                                                generator=generator)
+                                                generator=generator,
+                                                goal_images=None if goal_images is None else goal_images[unseen])
         for i, after in enumerate(seen):
             if after is not None:
                 out[i] = after

@@ -36,13 +36,15 @@ class ImaginedPath:
 
 
 def _advance(paths: list[ImaginedPath], parents: list[np.ndarray], parent_states: list[State] | None,
-             dynamics: Dynamics, task: Task | None, batched: bool) -> None:
+             dynamics: Dynamics, goal_image: np.ndarray, task: Task | None, batched: bool) -> None:
     """Imagine the last action of every path (in one batch); extend images (and states)."""
     actions = [path.actions[-1] for path in paths]
+    goals = np.stack([goal_image] * len(paths))  # (K, H, W, 3)
     if batched:
-        images = dynamics.imagine(np.stack(parents), actions, states=parent_states)  # (K, H, W, 3)
+        images = dynamics.imagine(np.stack(parents), actions, states=parent_states, goal_images=goals)  # (K, H, W, 3)
     else:
-        images = [dynamics.imagine(parent[None], [action], states=None if parent_states is None else [state])[0]
+        images = [dynamics.imagine(parent[None], [action], states=None if parent_states is None else [state],
+                                   goal_images=goals[:1])[0]
                   for parent, action, state in zip(parents, actions, parent_states or [None] * len(paths))]
     for path, image in zip(paths, images):
         path.images.append(image)
@@ -70,7 +72,7 @@ def imagine_paths(
     """
     paths = [ImaginedPath([a], lp) for a, lp in list(zip(proposal.actions, proposal.log_probs))[:num_paths]]
     states = None if state is None else [state] * len(paths)
-    _advance(paths, [context.image] * len(paths), states, dynamics, task, batched)
+    _advance(paths, [context.image] * len(paths), states, dynamics, context.goal_image, task, batched)
     for _ in range(horizon - 1):
         contexts = [
             Context(context.goal_image, path.images[-1], [*context.history, *path.actions], context.colors)
@@ -92,5 +94,5 @@ def imagine_paths(
             for (score, _, action), p in zip(candidates[:num_paths], parents)
         ]
         states = None if state is None else [p.states[-1] for p in paths]
-        _advance(paths, [p.images[-1] for p in paths], states, dynamics, task, batched)
+        _advance(paths, [p.images[-1] for p in paths], states, dynamics, context.goal_image, task, batched)
     return paths

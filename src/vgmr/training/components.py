@@ -1,4 +1,5 @@
-"""Training the critic (MSE on Δd), the trigger (eq. 6) and the diffusion dynamics (DDPM loss).
+"""Training the critic (MSE on Δd), the trigger (eq. 6), the diffusion dynamics (DDPM loss) and the
+validity model (BCE on the rules' verdicts).
 
 Each has an objective module (forward(batch) -> loss, so `fit` can run it through
 accelerate) and a function that builds its examples from the stored datasets.
@@ -10,6 +11,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import functools
+import json
+
 import numpy as np
 import torch
 from torch.utils.data import ConcatDataset, Dataset, TensorDataset
@@ -17,8 +21,10 @@ from torch.utils.data import ConcatDataset, Dataset, TensorDataset
 from vgmr.config import TrainConfig
 from vgmr.data import ImageDataset, read_dataset
 from vgmr.data.shards import collect_shards
+from vgmr.env import State, Task
 from vgmr.models import Context, Critic, Trigger, VLMPolicy
 from vgmr.models.dynamics import DiffusionDynamics
+from vgmr.models.validity import ValidityModel, action_validity
 from vgmr.training.loop import FitResult, fit
 from vgmr.training.policy import task_colors
 
@@ -92,6 +98,41 @@ def train_dynamics(dynamics: DiffusionDynamics, sources: Sequence[str | Path], c
                  save=dynamics.save_pretrained, load=load, seed=seed, run_config=run_config)
     dynamics.unet.eval()
     return result
+
+
+VALIDITY_COLUMNS = ("task", "state", "image", "goal_image")
+
+
+@functools.lru_cache(maxsize=4096)
+def _task(task_json: str) -> Task:
+    return Task.from_json(task_json)
+
+
+def validity_batch(rows: list[dict[str, Any]]) -> dict[str, np.ndarray]:
+    """Stored board rows (task, state, images) -> images, goals and the rules' verdicts on every action."""
+    verdicts = [action_validity(_task(r["task"]), State.from_dict(json.loads(r["state"]))) for r in rows]
+    return {"image": np.stack([r["image"] for r in rows]), "goal_image": np.stack([r["goal_image"] for r in rows]),
+            "accepted": np.stack([a for a, _ in verdicts]), "scored": np.stack([s for _, s in verdicts])}
+
+
+class ValidityObjective(torch.nn.Module):
+    def __init__(self, model: ValidityModel):
+        super().__init__()
+        self.model = model
+
+    def forward(self, batch: dict[str, np.ndarray]) -> torch.Tensor:
+        return self.model.loss(batch["image"], batch["goal_image"], batch["accepted"], batch["scored"])
+
+
+def train_validity(model: ValidityModel, sources: Sequence[str | Path], config: TrainConfig, out_dir: Path,
+                   fingerprint: str, seed: int = 0, run_config: Any = None) -> FitResult:
+    dataset = image_rows(sources, "demos", VALIDITY_COLUMNS)
+
+    def load(path: Path) -> None:
+        model.load_state_dict(ValidityModel.from_pretrained(path, device=model.device).state_dict())
+
+    return fit(ValidityObjective(model), dataset, config, out_dir, validity_batch, fingerprint,
+               save=model.save_pretrained, load=load, seed=seed, run_config=run_config)
 
 
 TRIGGER_INPUTS = ("task_seed", "config", "step", "task", "goal_image", "image", "history", "expert_action")

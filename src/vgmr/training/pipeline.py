@@ -10,6 +10,8 @@
     critic     Δd from (I_t, I_{t+H}, I_g), demos + rollouts           checkpoints/critic
     trigger    confidence of the post-trained policy's proposals       data/trigger, checkpoints/trigger
     dynamics   diffusion next-frame model on all transitions           checkpoints/dynamics
+    validity   noisy expert episodes on more boards, and which actions  data/validity,
+               the env accepts at each of their states                  checkpoints/validity
 
 Every stage is skipped when its output is up to date (same fingerprint: its
 config sections and its inputs' fingerprints) and resumes when interrupted.
@@ -33,7 +35,7 @@ from vgmr.config import Config, training_fields
 from vgmr.data import DataError, check_params, collect_demos, collect_rollouts, load_manifest
 from vgmr.data.rollouts import PolicyCandidates
 from vgmr.errors import read_json
-from vgmr.models import Critic, Trigger, VLMPolicy
+from vgmr.models import Critic, RefusalGate, Trigger, ValidityModel, VLMPolicy
 from vgmr.models.dynamics import DiffusionDynamics
 from vgmr.models.store import CheckpointStore
 from vgmr.provenance import run_info, write_record_if_changed
@@ -43,8 +45,9 @@ from vgmr.training.loop import is_up_to_date, read_metrics
 from vgmr.training.policy import SceneExamples, examples, seeded_share, train_policy
 from vgmr.training.vision import PerceptionObjective, train_vision
 
-STAGES = ("demos", "vision", "pretrain", "rollouts", "posttrain", "reflectvlm", "critic", "trigger", "dynamics")
-MODEL_STAGES = ("vision", "pretrain", "posttrain", "reflectvlm", "critic", "trigger", "dynamics")
+STAGES = ("demos", "vision", "pretrain", "rollouts", "posttrain", "reflectvlm", "critic", "trigger", "dynamics",
+          "validity")
+MODEL_STAGES = ("vision", "pretrain", "posttrain", "reflectvlm", "critic", "trigger", "dynamics", "validity")
 """the stages that train a model (the others collect data)"""
 
 
@@ -98,8 +101,8 @@ class Pipeline:
     def load_trigger(self) -> Trigger:
         return self.store.load_trigger()
 
-    def load_dynamics(self) -> DiffusionDynamics:
-        return self.store.load_dynamics()
+    def load_dynamics(self, gate: bool | None = None) -> DiffusionDynamics | RefusalGate:
+        return self.store.load_dynamics(gate)
 
     def run(self, stage: str) -> None:
         if stage not in STAGES:
@@ -123,7 +126,7 @@ class Pipeline:
         the git revision that made it. A small file to commit beside the results; left as it is
         when no stage changed."""
         record = {}
-        for name in ("demos", "perception", "rollouts", "trigger"):
+        for name in ("demos", "perception", "rollouts", "trigger", "validity"):
             manifest = self.data_dir(name) / "manifest.json"
             if manifest.exists():
                 data = read_json(manifest, f"run `vgmr train {name}` again to rewrite it")
@@ -175,17 +178,24 @@ class Pipeline:
         train_vision(VLMPolicy(cfg.vlm, seed=cfg.seed), self.data_dir("perception") / "demos", cfg.train_vision,
                      self.checkpoint("vision"), key, seed=cfg.seed, run_config=cfg)
 
+    @staticmethod
+    def board_seeds(field: str, count: int) -> list[int]:
+        """The first `count` train seeds that are neither tuning nor held-out ones (`field` names the
+        config field that asked, for the error)."""
+        reserved = set(load_seeds("tuning")) | set(load_seeds("heldout"))
+        seeds = [seed for seed in load_seeds("train") if seed not in reserved]
+        if count > len(seeds):
+            raise ValueError(f"data.{field}={count}; allowed: at most {len(seeds)}, "
+                             "the train seeds that are not tuning or held-out ones")
+        return seeds[:count]
+
     def collect_perception(self) -> dict:
         """Expert episodes (configuration 0) of the first `data.n_perception_tasks` train seeds
         that are neither tuning nor held-out ones: the vision tower's images and labels."""
         data, env = self.config.data, self.config.env
-        reserved = set(load_seeds("tuning")) | set(load_seeds("heldout"))
-        seeds = [seed for seed in load_seeds("train") if seed not in reserved]
-        if data.n_perception_tasks > len(seeds):
-            raise ValueError(f"data.n_perception_tasks={data.n_perception_tasks}; allowed: at most {len(seeds)}, "
-                             "the train seeds that are not tuning or held-out ones")
+        seeds = self.board_seeds("n_perception_tasks", data.n_perception_tasks)
         # The demos kind alone and no retries: the vision tower needs board states, not transitions or histories.
-        return collect_demos(seeds[: data.n_perception_tasks], 1, self.data_dir("perception"), level=env.level,
+        return collect_demos(seeds, 1, self.data_dir("perception"), level=env.level,
                              image_size=env.image_size, history_len=data.history_len, horizon=data.horizon,
                              shard_size=data.shard_size, noise_rate=data.demo_noise_rate, max_steps=env.max_steps,
                              seed=self.config.seed, kinds=("demos",))
@@ -282,3 +292,22 @@ class Pipeline:
         trainable = DiffusionDynamics(replace(cfg.dynamics, dtype="float32"), seed=cfg.seed)
         components.train_dynamics(trainable, sources, cfg.train_dynamics,
                                   self.checkpoint("dynamics"), key, seed=cfg.seed, run_config=cfg)
+
+    def _validity(self) -> None:
+        cfg = self.config
+        self.collect_validity()
+        key = fingerprint("validity", training_fields(cfg.validity), asdict(cfg.train_validity), cfg.seed,
+                          self._data_fingerprint("validity"))
+        components.train_validity(ValidityModel(cfg.validity, seed=cfg.seed), [self.data_dir("validity") / "demos"],
+                                  cfg.train_validity, self.checkpoint("validity"), key, seed=cfg.seed, run_config=cfg)
+
+    def collect_validity(self) -> dict:
+        """Noisy expert episodes (configurations 0 and 1) of the first `data.n_validity_tasks` board seeds:
+        states off the expert's path, where a policy's proposals are refused, with their images."""
+        data, env = self.config.data, self.config.env
+        seeds = self.board_seeds("n_validity_tasks", data.n_validity_tasks)
+        # The demos kind alone: the labels are the rules' verdicts on every action at each stored state.
+        return collect_demos(seeds, 2, self.data_dir("validity"), level=env.level, image_size=env.image_size,
+                             history_len=data.history_len, horizon=data.horizon, shard_size=data.shard_size,
+                             noise_rate=data.validity_noise_rate, retry_rate=data.demo_retry_rate,
+                             max_steps=env.max_steps, seed=self.config.seed, kinds=("demos",))

@@ -1,0 +1,238 @@
+"""Imagination on the policy's own closed-loop states, with the episode memory off (the paper's planner).
+
+The states are those the post-trained policy meets when its top proposal is executed on held-out
+tasks, each labelled with the expert's action (`policy_steps`). At each state:
+
+- dynamics: the planner's K first actions imagined one step ahead, against the env's next image:
+  PSNR where the env accepts the action, and how often a refused action is drawn as a change
+  (> 1 % of the pixels) or an accepted one as no change;
+- critic: the K paths of the planner's search, valued on their imagined futures and on the true
+  futures of the same plans: the share of the pairs with different true Δd that each orders as
+  the truth does, and the estimate on paths whose first action the env refuses;
+- reflection: {oracle, critic} x {sim, diffusion}, reflecting at every state with the memory off:
+  how often the answer is optimal, and the optimal proposals it broke and the others it fixed.
+
+`diagnose_task` does one task and returns raw counts, so that tasks can be split over processes;
+`summarize` turns the merged counts into the metrics and `table` into readable lines.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter
+from typing import Any
+
+import numpy as np
+
+from vgmr.config import Config
+from vgmr.env import AssemblyEnv, Expert, generate_task
+from vgmr.env.rules import next_state
+from vgmr.evaluation.accuracy import ExpertStep, decision_kind, ranked_pairs, reflection_counts
+from vgmr.models import Context, Critic, Dynamics, SimDynamics, VLMPolicy
+from vgmr.planner.search import imagine_paths
+
+CHANGED_LEVEL = 25
+"""a pixel counts as changed when a channel moves by more than this (of 255)"""
+CHANGED_SHARE = 0.01
+"""an image counts as changed when more than this share of its pixels changed"""
+VALUES, FUTURES = ("oracle", "critic"), ("sim", "diffusion")
+
+
+def changed(before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """bool (N,): whether each uint8 (N, H, W, 3) image pair differs in over `CHANGED_SHARE` of its pixels."""
+    moved = np.abs(before.astype(np.int16) - after.astype(np.int16)).max(axis=-1) > CHANGED_LEVEL  # (N, H, W)
+    return moved.mean(axis=(1, 2)) > CHANGED_SHARE
+
+
+def policy_steps(policy: VLMPolicy, seed: int, config: Config, per_task: int) -> list[ExpertStep]:
+    """At most `per_task` states (evenly spread) of the policy's closed-loop episode on task `seed`
+    (configuration 0): its top proposal executed, each state labelled with the expert's action."""
+    task = generate_task(seed, level=config.env.level, config=0)
+    env = AssemblyEnv(task, image_size=config.env.image_size, failure_rate=config.env.failure_rate,
+                      max_steps=config.env.max_steps)
+    obs, _ = env.reset(seed=0)
+    expert, history, steps, done = Expert(task), [], [], False
+    while not done:
+        state = env.get_state()
+        steps.append(ExpertStep({**obs, "colors": list(task.colors), "task": task, "state": state}, list(history),
+                                expert.act(state), decision_kind(expert, state)))
+        context = Context(obs["goal_image"], obs["image"], list(history), list(task.colors))
+        action = policy.propose([context], width=1)[0].actions[0]
+        obs, _, terminated, truncated, _ = env.step(action)
+        history.append(action)
+        done = terminated or truncated
+    env.close()
+    keep = sorted(set(np.linspace(0, len(steps) - 1, min(per_task, len(steps))).round().astype(int)))
+    return [steps[i] for i in keep]
+
+
+def dynamics_counts(step: ExpertStep, actions: list[str], dynamics: Dynamics, sim: SimDynamics) -> Counter:
+    """One-step imagination of `actions` at the step's state, against the env's next images."""
+    obs, task, state = step.obs, step.obs["task"], step.obs["state"]
+    k = len(actions)
+    images, goals = np.stack([obs["image"]] * k), np.stack([obs["goal_image"]] * k)  # (K, H, W, 3) each
+    imagined = dynamics.imagine(images, actions, states=[state] * k, goal_images=goals)  # (K, H, W, 3)
+    after = [next_state(task, state, action) for action in actions]
+    truth = sim.render(after)  # (K, H, W, 3)
+    accepted = np.array([s != state for s in after])
+    drawn = changed(images, imagined)
+    psnr = 10 * np.log10(255.0 ** 2 / np.maximum(
+        ((imagined.astype(np.float64) - truth) ** 2).reshape(k, -1).mean(1), 1e-10))
+    return Counter(accepted=int(accepted.sum()), refused=int((~accepted).sum()),
+                   refused_drawn_changed=int((drawn & ~accepted).sum()),
+                   accepted_drawn_unchanged=int((~drawn & accepted).sum()),
+                   psnr_accepted_sum=float(psnr[accepted].sum()))
+
+
+def critic_counts(step: ExpertStep, policy: VLMPolicy, dynamics: Dynamics, sim: SimDynamics, critic: Critic,
+                  config: Config) -> Counter:
+    """The planner's K paths at the step, valued by the critic on imagined and on true futures."""
+    obs, task, state, planner = step.obs, step.obs["task"], step.obs["state"], config.planner
+    context = Context(obs["goal_image"], obs["image"], step.history, obs["colors"])
+    proposal = policy.propose([context], width=max(planner.num_paths, planner.beam_width))[0]
+    paths = imagine_paths(policy, dynamics, context, proposal, planner.num_paths, planner.beam_width,
+                          planner.horizon, task, state)
+    expert = Expert(task)
+    truth = [expert.distance(state) - expert.distance(path.states[-1]) for path in paths]
+    k, plans = len(paths), [path.actions for path in paths]
+    images, goals = np.stack([obs["image"]] * k), np.stack([obs["goal_image"]] * k)
+    estimates = {}
+    for name, futures in (("imagined", np.stack([p.images[-1] for p in paths])),
+                          ("true", sim.render([p.states[-1] for p in paths]))):
+        estimates[name] = critic(images, futures, goals, plans).double().clamp(-planner.horizon, planner.horizon)
+        estimates[name] = estimates[name].detach().cpu().numpy()
+    counts = Counter()
+    for name, values in estimates.items():
+        pairs = ranked_pairs(list(values), truth)
+        counts[f"pairs_{name}"] += pairs["pairs"]
+        counts[f"right_{name}"] += pairs["right"]
+    for path, true_value, estimate in zip(paths, truth, estimates["imagined"]):
+        if next_state(task, state, path.actions[0]) == state:  # the env refuses the first action
+            counts["refused_paths"] += 1
+            counts["refused_estimate_sum"] += float(estimate)
+            counts["refused_truth_sum"] += true_value
+            counts["refused_abs_error_sum"] += abs(float(estimate) - true_value)
+    return counts
+
+
+def diagnose_task(seed: int, config: Config, models: dict[str, Any], per_task: int) -> Counter:
+    """Every count of the module's diagnostics on task `seed` (`models`: policy, critic, dynamics)."""
+    from vgmr.agents.value_guided import ValueGuidedAgent  # agents sit above evaluation's helpers
+
+    policy, critic, imagined = models["policy"], models["critic"], models["dynamics"]
+    sim = SimDynamics(image_size=config.env.image_size)
+    sim.bind(generate_task(seed, level=config.env.level, config=0))
+    memory_off = dataclasses.replace(config.planner, avoid_refused=False, replay_observed=False, use_trigger=False)
+    agents = {(value, futures): ValueGuidedAgent(policy, sim if futures == "sim" else imagined,
+                                                 dataclasses.replace(memory_off, value=value), critic=critic)
+              for value in VALUES for futures in FUTURES}
+    counts = Counter()
+    for step in policy_steps(policy, seed, config, per_task):
+        context = Context(step.obs["goal_image"], step.obs["image"], step.history, step.obs["colors"])
+        actions = policy.propose([context], width=config.planner.num_paths)[0].actions
+        counts.update({f"dynamics_{k}": v for k, v in dynamics_counts(step, actions, imagined, sim).items()})
+        counts.update({f"critic_{k}": v for k, v in critic_counts(step, policy, imagined, sim, critic, config).items()})
+        for (value, futures), agent in agents.items():
+            reflected = reflection_counts(agent, step)
+            counts.update({f"reflection_{value}_{futures}_{k}": v for k, v in reflected.items()})
+        counts["states"] += 1
+    sim.env.close()
+    return counts
+
+
+def summarize(counts: Counter) -> dict[str, Any]:
+    """The metrics of merged `diagnose_task` counts."""
+    def share(part: str, whole: str) -> float:
+        return counts[part] / counts[whole] if counts[whole] else float("nan")
+
+    result: dict[str, Any] = {"states": counts["states"]}
+    result["dynamics"] = {
+        "psnr_accepted": share("dynamics_psnr_accepted_sum", "dynamics_accepted"),
+        "refused_drawn_changed": share("dynamics_refused_drawn_changed", "dynamics_refused"),
+        "accepted_drawn_unchanged": share("dynamics_accepted_drawn_unchanged", "dynamics_accepted"),
+        "n_accepted": counts["dynamics_accepted"], "n_refused": counts["dynamics_refused"]}
+    result["critic"] = {
+        "ranking_imagined": share("critic_right_imagined", "critic_pairs_imagined"),
+        "ranking_true": share("critic_right_true", "critic_pairs_true"),
+        "n_pairs_imagined": counts["critic_pairs_imagined"], "n_pairs_true": counts["critic_pairs_true"],
+        "refused_estimate": share("critic_refused_estimate_sum", "critic_refused_paths"),
+        "refused_truth": share("critic_refused_truth_sum", "critic_refused_paths"),
+        "refused_abs_error": share("critic_refused_abs_error_sum", "critic_refused_paths"),
+        "n_refused_paths": counts["critic_refused_paths"]}
+    for value in VALUES:
+        for futures in FUTURES:
+            key = f"reflection_{value}_{futures}"
+            result[key] = {name: share(f"{key}_{name}", f"{key}_n")
+                           for name in ("proposal_optimal", "reflected_optimal", "fixed", "broke")}
+    return result
+
+
+def table(metrics: dict[str, Any]) -> list[str]:
+    """`summarize`'s metrics as lines to print."""
+    d, c = metrics["dynamics"], metrics["critic"]
+    lines = [
+        f"closed-loop states of the post-trained policy: {metrics['states']} (episode memory off)",
+        f"dynamics, one step ahead: PSNR {d['psnr_accepted']:.1f} dB on {d['n_accepted']} accepted actions; "
+        f"refused drawn as a change {d['refused_drawn_changed']:.1%} of {d['n_refused']}; "
+        f"accepted drawn as no change {d['accepted_drawn_unchanged']:.1%}",
+        f"critic, ranking of the K paths: imagined futures {c['ranking_imagined']:.1%} of {c['n_pairs_imagined']} "
+        f"pairs, true futures {c['ranking_true']:.1%} of {c['n_pairs_true']}",
+        f"critic, paths whose first action is refused ({c['n_refused_paths']}): estimate {c['refused_estimate']:+.2f}, "
+        f"truth {c['refused_truth']:+.2f}, mean |error| {c['refused_abs_error']:.2f}",
+        "reflection, memory off | proposal optimal | reflected optimal | fixed | broken",
+    ]
+    for value in VALUES:
+        for futures in FUTURES:
+            r = metrics[f"reflection_{value}_{futures}"]
+            lines.append(f"  {value} x {futures:9} | {r['proposal_optimal']:.1%} | {r['reflected_optimal']:.1%} | "
+                         f"{r['fixed']:.1%} | {r['broke']:.1%}")
+    return lines
+
+
+_WORKER: dict[str, Any] = {}
+"""a diagnostics process's configuration and models, loaded once by `_start`"""
+
+
+def _load(config: Config, results: str) -> None:
+    from vgmr.models.store import CheckpointStore
+
+    store = CheckpointStore(config, results)
+    _WORKER.update(config=config, models={"policy": store.load_policy("posttrain"), "critic": store.load_critic(),
+                                          "dynamics": store.load_dynamics()})
+
+
+def _start(parent: int, config: Config, results: str) -> None:
+    from vgmr.evaluation.harness import start_worker
+
+    start_worker(parent)
+    _load(config, results)
+
+
+def _diagnose(seed: int, per_task: int) -> Counter:
+    return diagnose_task(seed, _WORKER["config"], _WORKER["models"], per_task)
+
+
+def closed_loop_diagnostics(config: Config, results: str, seeds: list[int], per_task: int,
+                            processes: int = 1) -> dict[str, Any]:
+    """`summarize` of `diagnose_task` on every seed, the tasks split over `processes` spawned
+    single-threaded processes (the models a `CheckpointStore` of `config` finds under `results`)."""
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    from vgmr.progress import tqdm
+
+    if processes < 1:
+        raise ValueError(f"processes={processes}; allowed: >= 1")
+    total = Counter()
+    if processes == 1:  # in this process: no start-up, and it runs inside a notebook's kernel as well
+        _load(config, results)
+        for seed in tqdm(seeds, desc="closed-loop diagnostics", unit="task"):
+            total.update(_diagnose(seed, per_task))
+        return summarize(total)
+    with ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"), initializer=_start,
+                             initargs=(os.getpid(), config, results)) as pool:
+        jobs = [pool.submit(_diagnose, seed, per_task) for seed in seeds]
+        for job in tqdm(jobs, desc="closed-loop diagnostics", unit="task"):
+            total.update(job.result())
+    return summarize(total)

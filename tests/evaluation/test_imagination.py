@@ -1,0 +1,51 @@
+import dataclasses
+
+import numpy as np
+import pytest
+
+from vgmr.config import load_config
+from vgmr.env import generate_task
+from vgmr.evaluation.imagination import changed, diagnose_task, policy_steps, summarize, table
+from vgmr.models import Critic, SimDynamics, VLMPolicy
+
+
+def test_an_image_changes_when_over_one_percent_of_its_pixels_do():
+    before = np.zeros((3, 10, 10, 3), dtype=np.uint8)
+    after = before.copy()
+    after[1, 0, 0, 0] = 200  # 1 % of the pixels: not over it
+    after[2, 0, :2, 1] = 26  # 2 %, each just over the level
+    assert changed(before, after).tolist() == [False, False, True]
+
+
+@pytest.fixture(scope="module")
+def smoke():
+    cfg = load_config("smoke")
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, max_steps=6))
+    return cfg, VLMPolicy(cfg.vlm, seed=0), Critic(cfg.critic, seed=0).eval()
+
+
+def test_the_policy_s_own_states_are_labelled_by_the_expert(smoke):
+    cfg, policy, _ = smoke
+    steps = policy_steps(policy, 0, cfg, per_task=4)
+    assert 1 <= len(steps) <= 4
+    assert [len(s.history) for s in steps] == sorted(len(s.history) for s in steps)  # in the episode's order
+    assert all(s.obs["task"] == generate_task(0, level=cfg.env.level) for s in steps)
+
+
+def test_true_futures_read_as_imagined_ones_when_the_dynamics_are_the_simulator(smoke):
+    cfg, policy, critic = smoke
+    sim = SimDynamics(image_size=cfg.env.image_size)
+    sim.bind(generate_task(0, level=cfg.env.level))
+    counts = diagnose_task(0, cfg, {"policy": policy, "critic": critic, "dynamics": sim}, per_task=3)
+    metrics = summarize(counts)
+    assert metrics["states"] == counts["states"] >= 1
+    d, c = metrics["dynamics"], metrics["critic"]
+    assert d["n_accepted"] + d["n_refused"] == metrics["states"] * cfg.planner.num_paths
+    assert d["n_refused"] == 0 or d["refused_drawn_changed"] == 0  # the simulator draws nothing for a refusal
+    assert d["n_accepted"] == 0 or d["accepted_drawn_unchanged"] == 0
+    assert c["n_pairs_imagined"] == c["n_pairs_true"]
+    assert c["n_pairs_true"] == 0 or c["ranking_imagined"] == c["ranking_true"]
+    for key in ("reflection_oracle_sim", "reflection_critic_diffusion"):
+        r = metrics[key]
+        assert r["reflected_optimal"] - r["proposal_optimal"] == pytest.approx(r["fixed"] - r["broke"])
+    assert len(table(metrics)) == 9
