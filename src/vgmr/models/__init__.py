@@ -14,6 +14,6 @@ from vgmr.models.vlm import Proposal, VLMPolicy
 
 __all__ = [
     "ACTIONS", "NULL_ACTION", "Context", "Critic", "DiffusionDynamics", "Dynamics", "InstructPix2PixDynamics",
-    "Proposal", "RefusalGate", "SimDynamics", "Trigger", "VLMPolicy", "ValidityModel", "action_validity", "balanced_positive_weight", "describe_scene", "render_prompt",
-    "verbalize_feedback", "weighted_bce",
+    "Proposal", "RefusalGate", "SimDynamics", "Trigger", "VLMPolicy", "ValidityModel", "action_validity",
+    "balanced_positive_weight", "describe_scene", "render_prompt", "verbalize_feedback", "weighted_bce",
 ]

@@ -111,7 +111,8 @@ class CheckpointStore:
     def load_dynamics(self, gate: bool | None = None) -> DiffusionDynamics | RefusalGate:
         """The trained dynamics, sampling with this configuration's steps, guidance and dtype; behind
         the validity model's gate when `gate` (by default `dynamics.gate_refusals`) is on."""
-        dynamics = self._load("dynamics", functools.partial(DiffusionDynamics.from_pretrained, run=self.config.dynamics))
+        load = functools.partial(DiffusionDynamics.from_pretrained, run=self.config.dynamics)
+        dynamics = self._load("dynamics", load)
         gate = self.config.dynamics.gate_refusals if gate is None else gate
         return RefusalGate(dynamics, self.load_validity()) if gate else dynamics
 

@@ -7,12 +7,11 @@ accelerate) and a function that builds its examples from the stored datasets.
 
 from __future__ import annotations
 
+import functools
+import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
-
-import functools
-import json
 
 import numpy as np
 import torch
