@@ -48,6 +48,15 @@ def test_a_log_line_waits_for_its_least_time(log, monkeypatch):
     assert len(log.getvalue().splitlines()) == 1  # the closing line only
 
 
+def test_a_bar_that_redraws_at_every_step_still_prints_few_lines(log, monkeypatch):
+    monkeypatch.setattr(progress, "LINE_SECONDS", 3600.0)
+    with progress.LineBar(total=50, desc="epoch 1", file=log) as bar:
+        for step in range(50):
+            bar.update(1)
+            bar.set_postfix(loss=f"{1 / (step + 1):.4f}")  # a redraw each step, as the training loop asks
+    assert len(log.getvalue().splitlines()) == 1 and "50/50" in log.getvalue()
+
+
 def test_the_bar_follows_the_terminal_unless_a_mode_is_set(log, monkeypatch):
     monkeypatch.setattr(sys, "stderr", log)  # here: pytest sets its own between a fixture and the test
     assert progress.mode() == "lines" and progress.bar_class() is progress.LineBar

@@ -18,6 +18,7 @@ from __future__ import annotations
 import importlib.util
 import os
 import sys
+import time
 import warnings
 from typing import Any
 
@@ -47,35 +48,37 @@ def mode() -> str:
 
 
 class LineBar(std.tqdm):
-    """A tqdm bar that prints whole lines: at most one a tenth of the work (and `LINE_SECONDS`
-    apart), and its last state when it closes; the start (0 done) is not printed."""
+    """A tqdm bar that prints whole lines: one when a tenth more of the work is done and at least
+    `LINE_SECONDS` after the last line (or the start), and its last state when it is done or
+    closed; the start (0 done) is not printed."""
 
     monitor_interval = 0  # no monitor thread: its forced redraws would print between the tenths
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         kwargs.setdefault("mininterval", LINE_SECONDS)
-        self._printed: float | None = None  # `n` at the last line printed
+        self._printed, self._printed_at = 0, time.monotonic()  # `n` at the last line, and when
         super().__init__(*args, **kwargs)
 
     def display(self, msg: str | None = None, pos: int | None = None) -> bool:
+        # tqdm calls this on updates and on every `set_postfix` too, so both limits are checked here
         if msg == "":  # tqdm clearing a bar with leave=False: a log keeps what it printed
             return False
         step = LINE_FRACTION * self.total if self.total else 0
-        if self.n == 0 or self.n == self._printed or (
-                self._printed is not None and self.n - self._printed < step and self.n != self.total):
-            return True
-        self._printed = self.n
-        self.fp.write(f"{self if msg is None else msg}\n")
-        self.fp.flush()
+        due = self.n - self._printed >= step and time.monotonic() - self._printed_at >= LINE_SECONDS
+        if self.n and self.n != self._printed and (due or self.n == self.total):
+            self._line()
         return True
 
     def close(self) -> None:
-        if not self.disable and self.n != self._printed and self.n:
-            self._printed = self.n
-            self.fp.write(f"{self}\n")
-            self.fp.flush()
+        if not self.disable and self.n and self.n != self._printed:
+            self._line()
         self.leave = False  # tqdm's own close would redraw the bar and end it with a newline
         super().close()
+
+    def _line(self) -> None:
+        self._printed, self._printed_at = self.n, time.monotonic()
+        self.fp.write(f"{self}\n")
+        self.fp.flush()
 
 
 def bar_class() -> type[std.tqdm]:
