@@ -96,3 +96,19 @@ def test_the_time_ratios_leave_out_a_dynamics_without_reflectvlm():
     table = figures.step_time_ratios(summary)
     assert list(zip(table["method"], table["dynamics"])) == [("reflectvlm", "diffusion"), ("ours", "diffusion"),
                                                              ("ours_always_reflect", "diffusion")]
+
+
+def test_the_trigger_figure_shows_reliability_and_the_reflect_rates_per_threshold_with_intervals():
+    from vgmr.evaluation.trigger_diagnostics import score_report
+
+    probs, labels = [0.1, 0.2, 0.4, 0.6, 0.7, 0.9, 0.95, 0.3], [0, 0, 1, 0, 1, 1, 1, 0]
+    metrics = {"threshold": 0.5, "optimal": score_report(probs, labels, thresholds=(0.25, 0.5, 0.75))}
+    figure = figures.trigger_diagnostics_figure({"old": metrics, "new": metrics})
+    reliability, rates = figure.axes
+    assert "base rate 0.50" in reliability.get_title() and "95 % Wilson" in reliability.get_title()
+    labels_shown = [text.get_text() for text in reliability.get_legend().get_texts()]
+    assert any("AUROC 0.94" in text and "0.69 constant" in text for text in labels_shown)
+    assert len(rates.get_lines()) == 2 * 3  # per trigger: its reflect rate, its non-optimal share, its threshold
+    reflect = rates.get_lines()[0].get_ydata()
+    assert list(reflect) == [25.0, 50.0, 75.0]  # % of the states below each threshold
+    assert len(rates.collections) == 4  # a 95 % band under each line

@@ -218,3 +218,45 @@ def first_token_figure(explanation) -> plt.Figure:
     axis.legend(fontsize=6)
     axis.set_ylabel("p(first answer token)")
     return figure
+
+
+def trigger_diagnostics_figure(runs: dict[str, dict]) -> plt.Figure:
+    """Beside Fig. 2b: the trigger on the policy's closed-loop states, one line per trigger of `runs`
+    ({name: `vgmr.evaluation.trigger_diagnostics.trigger_closed_loop`'s result}), against the label
+    "optimal". Left: reliability (mean confidence per bin against the share of optimal proposals in it).
+    Right: per threshold, the reflect rate and the share of the non-optimal proposals sent to reflection.
+    Rates with 95 % Wilson intervals; each trigger's own threshold dotted."""
+    figure, axes = plt.subplots(1, 2, figsize=(8, 3.4), layout="constrained")
+    axes[0].plot([0, 1], [0, 1], color="gray", linewidth=0.8, linestyle=":", label="calibrated")
+    for (name, metrics), color in zip(runs.items(), plt.rcParams["axes.prop_cycle"].by_key()["color"]):
+        m = metrics["optimal"]
+        bins = m["reliability"]
+        x = [b["mean_confidence"] for b in bins]
+        y = np.array([b["observed_rate"] for b in bins])
+        errors = np.abs(np.array([[b["observed_ci_low"] for b in bins], [b["observed_ci_high"] for b in bins]]) - y)
+        axes[0].errorbar(x, y, yerr=errors, marker="o", capsize=2, color=color,
+                         label=f"{name}: AUROC {m['auroc']:.2f}, BCE {m['bce']:.2f} ({m['bce_constant']:.2f} constant)")
+        rows = m["thresholds"]
+        t = [r["threshold"] for r in rows]
+        for key, style, what in (("reflect", "-", "reflect rate"),
+                                 ("negatives_reflected", "--", "non-optimal reflected")):
+            rate = [100 * r[key]["rate"] for r in rows]
+            axes[1].plot(t, rate, style, color=color, label=f"{name}: {what}")
+            axes[1].fill_between(t, [100 * r[key]["ci_low"] for r in rows], [100 * r[key]["ci_high"] for r in rows],
+                                 color=color, alpha=0.15, linewidth=0)
+        axes[1].axvline(metrics["threshold"], color=color, linestyle=":", linewidth=0.8)
+    base = next(iter(runs.values()))["optimal"]
+    axes[0].set_xlim(0, 1)
+    axes[0].set_ylim(0, 1)
+    axes[0].set_xlabel("trigger confidence (bin mean)")
+    axes[0].set_ylabel("share of proposals optimal")
+    axes[0].set_title(f"reliability on {base['n']} closed-loop states\n(base rate {base['base_rate']:.2f}; "
+                      "95 % Wilson interval)", fontsize=9)
+    axes[0].legend(fontsize=6, loc="upper left")
+    axes[1].set_xlabel("threshold (exit early at confidence >= it)")
+    axes[1].set_ylabel("% of states / of non-optimal proposals")
+    axes[1].set_ylim(0, 100)
+    axes[1].set_title("reflect rate and non-optimal proposals sent to reflection\n(bands: 95 % Wilson interval; "
+                      "dotted: the configured threshold)", fontsize=9)
+    axes[1].legend(fontsize=6, loc="lower right")
+    return figure
