@@ -260,6 +260,7 @@ def validate(args: argparse.Namespace) -> int:
     """Validation metrics of every trained model; written to <results>/<scale>/validation.json."""
     import json
 
+    from vgmr.evaluation import trigger_diagnostics
     from vgmr.evaluation.imagination import table
     from vgmr.evaluation.validation import write_validation
     from vgmr.seeds import load_seeds
@@ -268,7 +269,8 @@ def validate(args: argparse.Namespace) -> int:
     metrics, out = write_validation(Pipeline(_load_config(args), args.results), load_seeds(args.task_seeds),
                                     args.limit, args.per_task, args.processes)
     print("\n".join(table(metrics["closed_loop"])))
-    print(json.dumps({k: v for k, v in metrics.items() if k != "closed_loop"}, indent=2))
+    print("\n".join(trigger_diagnostics.table(metrics["trigger_closed_loop"])))
+    print(json.dumps({k: v for k, v in metrics.items() if k not in ("closed_loop", "trigger_closed_loop")}, indent=2))
     print(f"written to {out}")
     return 0
 

@@ -94,6 +94,21 @@ class TriggerConfig:
 
     in_features: int = 192
     """size of the VLM hidden state it reads (equal to vlm.text_width; 5120 for LLaVA-1.5-13B)"""
+    inputs: str = "hidden+confidence"
+    """what the MLP reads: "hidden" (the VLM's last hidden state at the proposal's last token, the paper),
+    "confidence" (the proposal's own sequence log-probability, its margin over the second candidate and the
+    entropy of the W candidates' probabilities) or "hidden+confidence" (both, side by side). On the post-trained
+    policy's held-out closed-loop states (2026-12-18) the MLP's AUROC was 0.82-0.84 on the hidden state alone and
+    0.87-0.90 on both, over three seeds (results/default/probes/README.md)"""
+    label: str = "optimal"
+    """what the trigger learns to predict of the proposal: "optimal" (one step closer to the goal, as the simulator
+    relabels it) or "expert" (equal to the expert's action, the paper's label, which calls a right proposal wrong
+    wherever several actions are optimal)"""
+    early_stop: str = "loss"
+    """what picks the best epoch on the validation split, and stops training after train_trigger.patience epochs
+    without a better one: "accuracy" (the paper; metrics.csv's val_loss then holds the error at p = 0.5) or "loss"
+    (eq. 6's BCE). On accuracy, which moves by steps, the default trigger stopped after 15-17 epochs at AUROC 0.66
+    on the hidden state, against 74 epochs and 0.82 on the loss"""
     hidden_size: int = 64
     """hidden units of the two-layer MLP (the paper: 64)"""
     positive_weight: float = 1.0
@@ -176,6 +191,11 @@ class DataConfig:
     """boards (configuration 0 each) whose expert episodes train the vision tower: the first train seeds
     outside the tuning and held-out ones; more boards than the demos, so that reading the stacking
     order generalises to boards never seen (unused when a pre-trained LLaVA is loaded)"""
+    n_trigger_tasks: int = 200
+    """boards (configuration 0 each) whose closed-loop episodes of the post-trained policy, its top proposal
+    executed, train the trigger: the train seeds outside the tuning and held-out ones that follow the first
+    max(n_train_tasks, n_rollout_tasks), on which the policy was trained, so that the states are those it meets
+    on boards it never saw"""
     n_validity_tasks: int = 600
     """boards whose noisy expert episodes (validity_noise_rate) train the validity model: the first train seeds
     outside the tuning and held-out ones, configurations 0 and 1"""
@@ -395,6 +415,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "train_dynamics.batch_size": 8, "train_dynamics.max_epochs": 2,
         "validity.hidden_sizes": [8, 8, 16, 16], "validity.embedding_size": 8, "validity.depths": [1, 1, 1, 1],
         "data.n_validity_tasks": 4, "train_validity.batch_size": 8, "train_validity.max_epochs": 2,
+        "data.n_trigger_tasks": 4,
         "data.horizon": 2, "planner.num_paths": 2, "planner.mcts_simulations": 4,
     },
     "default": {},
@@ -410,6 +431,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "critic.hidden_sizes": [64, 128, 256, 512], "critic.embedding_size": 64,
         "critic.plan_embedding_size": 0,
         "trigger.in_features": 5120,
+        "trigger.inputs": "hidden", "trigger.label": "expert", "trigger.early_stop": "accuracy",  # the paper's trigger
         "dynamics.pretrained_dir": "checkpoints/instruct-pix2pix",
         "dynamics.num_inference_steps": 20, "dynamics.guidance_scale": 7.5, "dynamics.dtype": "float16",
         "planner.avoid_refused": False, "planner.replay_observed": False,  # the paper's planner

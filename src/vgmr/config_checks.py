@@ -24,6 +24,8 @@ VALUES = ("critic", "oracle")
 DTYPES = ("float32", "bfloat16", "float16")
 PREDICTION_TYPES = ("epsilon", "v_prediction", "sample", "change")
 DESCRIBE_SOURCES = ("demos", "perception")
+TRIGGER_INPUTS = ("hidden", "confidence", "hidden+confidence")
+TRIGGER_LABELS = ("optimal", "expert")
 TRAIN_SECTIONS = ("train_vision", "train_policy", "train_posttrain", "train_critic", "train_trigger", "train_dynamics",
                   "train_validity")
 
@@ -74,7 +76,8 @@ BOUNDS: dict[str, Bound] = {
     "critic.image_size": POSITIVE, "critic.depths": _sizes(), "critic.hidden_sizes": _sizes(),
     "critic.embedding_size": POSITIVE, "critic.plan_embedding_size": NON_NEGATIVE,
     "trigger.in_features": POSITIVE, "trigger.hidden_size": POSITIVE, "trigger.positive_weight": ABOVE_ZERO,
-    "trigger.threshold": _rate(low_open=True, high_open=True),
+    "trigger.threshold": _rate(low_open=True, high_open=True), "trigger.inputs": _one_of(TRIGGER_INPUTS),
+    "trigger.label": _one_of(TRIGGER_LABELS), "trigger.early_stop": _one_of(("accuracy", "loss")),
     **{f"dynamics.{name}": POSITIVE for name in ("image_size", "layers_per_block", "num_train_timesteps",
                                                  "num_inference_steps")},
     "dynamics.block_out_channels": _sizes(), "dynamics.prediction_type": _one_of(PREDICTION_TYPES),
@@ -83,7 +86,8 @@ BOUNDS: dict[str, Bound] = {
     "validity.image_size": POSITIVE, "validity.depths": _sizes(), "validity.hidden_sizes": _sizes(),
     "validity.embedding_size": POSITIVE, "validity.threshold": _rate(low_open=True, high_open=True),
     **{f"data.{name}": POSITIVE for name in ("n_train_tasks", "n_configs", "n_perception_tasks", "n_rollout_tasks",
-                                             "n_rollout_configs", "horizon", "shard_size", "n_validity_tasks")},
+                                             "n_rollout_configs", "horizon", "shard_size", "n_validity_tasks",
+                                             "n_trigger_tasks")},
     **{f"data.{name}": _rate() for name in ("branch_rate", "p_learner", "describe_rate", "plan_noise_rate")},
     **{f"data.{name}": _rate(high_open=True) for name in ("demo_failure_rate", "demo_noise_rate", "demo_retry_rate",
                                                           "branch_failure_rate", "validity_noise_rate")},

@@ -196,3 +196,17 @@ def test_a_proposal_already_tried_at_this_image_never_exits_early_when_replaying
     action, info = agent.act(obs, history)
     assert info["proposed"] == proposed and info["reflected"] == replay
     assert info.get("never_confident") == ("tried" if replay else None) and ("confidence" in info) != replay
+
+
+def test_a_trigger_on_the_proposal_s_confidence_reads_no_hidden_state(setting, monkeypatch):
+    import dataclasses
+
+    policy, env, obs = setting
+    trigger = Trigger(dataclasses.replace(load_config("smoke").trigger, inputs="confidence"))
+    read = []
+    monkeypatch.setattr(policy, "hidden_state", lambda *args: read.append(args))
+    config = PlannerConfig(**{**ORACLE.__dict__, "use_trigger": True})
+    _, info = ValueGuidedAgent(policy, SimDynamics(env), config, trigger=trigger).act(obs, [])
+    # the planted proposal's candidates (-0.1, -2.0): the trigger read their confidence, not the VLM's state
+    expected = trigger.predict(trigger.features(None, [[-0.1, -2.0]]))[0].item()
+    assert not read and info["confidence"] == pytest.approx(expected)

@@ -15,7 +15,7 @@ def test_psnr_of_a_known_error():
 
 
 def test_trigger_precision_and_recall_at_the_threshold():
-    trigger = Trigger(TriggerConfig(in_features=1, threshold=0.5))
+    trigger = Trigger(TriggerConfig(in_features=1, threshold=0.5, inputs="hidden"))
     with torch.no_grad():  # logit = relu(hidden) - 0.5: exits exactly where hidden > 0.5
         trigger.net[0].weight.zero_()
         trigger.net[0].weight[0, 0] = 1.0

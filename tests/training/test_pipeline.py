@@ -112,14 +112,20 @@ def test_an_agent_s_record_names_the_checkpoints_it_loads_and_the_settings_it_re
     assert agent_record("ours", "sim", trained.store)["config"]["planner"]["use_trigger"] is True
 
 
-def test_trigger_data_is_a_stored_dataset_with_one_row_per_proposal(trained):
+def test_trigger_data_are_the_post_trained_policy_s_closed_loop_states_on_boards_it_never_trained_on(trained):
     from vgmr.data import read_dataset
+    from vgmr.seeds import load_seeds
 
-    propose = read_dataset(trained.data_dir("rollouts") / "propose", "propose", columns=["task_seed", "step"])
     rows = read_dataset(trained.data_dir("trigger") / "trigger", "trigger", as_pandas=True)
-    assert len(rows) == propose.num_rows and set(rows["label"]) <= {0, 1}
+    data = trained.config.data
+    seeds = trained.trigger_seeds()
+    assert set(rows["task_seed"]) == set(seeds) and len(seeds) == data.n_trigger_tasks
+    assert not set(rows["task_seed"]) & set(load_seeds("train")[: max(data.n_train_tasks, data.n_rollout_tasks)])
+    assert not set(rows["task_seed"]) & (set(load_seeds("tuning")) | set(load_seeds("heldout")))
+    assert set(rows["label"]) <= {0, 1} and (rows["label"] == (rows["advantage"] == 1)).all()
+    assert (rows["equals_expert"] == (rows["proposal"] == rows["expert_action"])).all()
     assert len(rows["hidden"][0]) == trained.config.vlm.text_width
-    assert (rows["label"] == (rows["proposal"] == rows["expert_action"])).all()
+    assert len(rows["log_probs"][0]) == max(trained.config.planner.num_paths, trained.config.planner.beam_width)
 
 
 def test_the_validate_command_writes_every_model_s_metrics(trained, tmp_path):
@@ -133,7 +139,7 @@ def test_the_validate_command_writes_every_model_s_metrics(trained, tmp_path):
     metrics = report["metrics"]
     assert report["git_revision"] and set(metrics) == {"pretrain", "posttrain", "reflectvlm", "closed_loop",
                                                       "feedback_sensitivity", "describe_pretrain", "describe_posttrain",
-                                                      "vision", "critic", "trigger", "dynamics"}
+                                                      "vision", "critic", "trigger", "dynamics", "trigger_closed_loop"}
     assert all(0 <= value <= 1 for value in metrics["vision"].values() if value == value)  # nan: no blockers
     assert metrics["describe_pretrain"]["n"] == metrics["pretrain"]["n_held"] + metrics["pretrain"]["n_pick"] + \
         metrics["pretrain"]["n_unblock"]
@@ -144,6 +150,9 @@ def test_the_validate_command_writes_every_model_s_metrics(trained, tmp_path):
         for futures in ("sim", "diffusion"):
             assert 0 <= closed_loop[f"reflection_{value}_{futures}"]["reflected_optimal"] <= 1
     assert 0 <= metrics["trigger"]["precision"] <= 1 and 0 <= metrics["trigger"]["recall"] <= 1
+    trigger = metrics["trigger_closed_loop"]  # every state of the task's closed-loop episode
+    assert trigger["tasks"] == 1 and trigger["states"] >= closed_loop["states"]
+    assert 0 <= trigger["optimal"]["base_rate"] <= 1 and trigger["optimal"]["bce_constant"] >= 0
     dynamics = metrics["dynamics"]
     assert dynamics["n_futures"] == 8 and 0 < dynamics["psnr_next"] < 100
     assert 0 <= dynamics["sign_agreement_imagined"] <= 1 and 0 <= dynamics["sign_agreement_true"] <= 1

@@ -82,7 +82,7 @@ class ValueGuidedAgent:
         seconds: dict[str, float] = {}
         context = Context(obs["goal_image"], obs["image"], list(history), list(obs["colors"]))
         with timed(seconds, "propose"):
-            proposed, proposal, refused = self._propose(obs, context)
+            proposed, proposal, refused, log_probs = self._propose(obs, context)
         info: dict[str, Any] = {"proposed": proposed, "reflected": False, "seconds": seconds}
         # Never confident: a refused proposal, nor, when replaying, one the episode already tried at
         # this very image (it came back here, so reflection should see what that action did).
@@ -92,8 +92,9 @@ class ValueGuidedAgent:
             info["never_confident"] = never_confident
         elif self.config.use_trigger:
             with timed(seconds, "trigger"):
-                hidden = self.policy.hidden_state([context], [proposed])  # (1, D)
-                confidence = float(self.trigger.predict(hidden.to(self.trigger.device))[0])
+                reads = self.trigger.reads_hidden
+                hidden = self.policy.hidden_state([context], [proposed]) if reads else None  # (1, D)
+                confidence = float(self.trigger.predict(self.trigger.features(hidden, [log_probs]))[0])
             info["confidence"] = confidence
             if confidence >= self.trigger.config.threshold:
                 return self._finish(proposed, info, obs)
@@ -104,13 +105,15 @@ class ValueGuidedAgent:
                     advantages=[float(a) for a in reflection.advantages])
         return self._finish(reflection.action, info, obs)
 
-    def _propose(self, obs: dict[str, Any], context: Context) -> tuple[str, Proposal, set[str]]:
+    def _propose(self, obs: dict[str, Any], context: Context) -> tuple[str, Proposal, set[str], list[float]]:
         """The policy's top proposal, its candidates without the actions this image refused
-        (`avoid_refused`: no path starts with one), and those refused actions."""
+        (`avoid_refused`: no path starts with one), those refused actions, and the log-probabilities of
+        all the candidates, best first (what the trigger's confidence inputs read)."""
         width = max(self.config.num_paths, self.config.beam_width)
         refused = self.observed.refused(obs["image"]) if self.config.avoid_refused else set()
         proposal = self.policy.propose([context], width=width)[0]
-        return proposal.actions[0], (_without(proposal, refused) if refused else proposal), refused
+        kept = _without(proposal, refused) if refused else proposal
+        return proposal.actions[0], kept, refused, proposal.log_probs
 
     def _reflect(self, obs: dict[str, Any], context: Context, proposal: Proposal, refused: set[str],
                  seconds: dict[str, float]) -> Reflection:
@@ -130,7 +133,7 @@ class ValueGuidedAgent:
         one `act` would read, and chooses nothing: an `act` at `obs` may follow."""
         self.observed.observe(obs["image"], history)
         context = Context(obs["goal_image"], obs["image"], list(history), list(obs["colors"]))
-        proposed, proposal, refused = self._propose(obs, context)
+        proposed, proposal, refused, _ = self._propose(obs, context)
         reflection = self._reflect(obs, context, proposal, refused, {})
         paths, advantages, reflect = reflection.paths, reflection.advantages, reflection.contexts
         action = self._finish(reflection.action, {"proposed": proposed}, obs)[0]

@@ -112,16 +112,22 @@ KINDS: dict[str, tuple[Column, ...]] = {
         Column("valid", pa.bool_(), "the action parsed and its preconditions held"),
         Column("failed", pa.bool_(), "the action was valid but failed (a failed insert drops the piece lying)"),
     ),
-    # Trigger (e_t -> 1 if the proposal equals a*_t): written by the trigger training stage
-    # under data/trigger/, one row per stored propose row, because it needs the post-trained VLM.
+    # Trigger (what it reads of a proposal -> 1 if the proposal is optimal): written by the trigger stage under
+    # data/trigger/, one row per state of the post-trained policy's closed-loop episodes, because it needs that VLM.
     "trigger": (
         Column("task_seed", pa.int64(), COMMON[0].doc),
         Column("config", pa.int32(), COMMON[1].doc),
         Column("step", pa.int32(), COMMON[2].doc),
+        Column("decision", pa.string(), "held, pick or unblock: what the state asks (a piece in hand, the next piece "
+                                        "to pick up, a blocking piece to take out first)"),
         Column("hidden", pa.list_(pa.float32()), "e_t, last-layer hidden state of the proposal's last output token"),
-        Column("proposal", pa.string(), "the proposed action"),
+        Column("log_probs", pa.list_(pa.float64()),
+               "sequence log-probabilities of the W candidates the planner proposes, best first"),
+        Column("proposal", pa.string(), "the proposed action (the top candidate)"),
         Column("expert_action", pa.string(), COMMON[8].doc),
-        Column("label", pa.int8(), "1 when the proposal equals the expert action, else 0"),
+        Column("advantage", pa.int32(), "d(s_t) - d(s_t+1) of the proposal (ε = 0; 0 when the env refuses it)"),
+        Column("label", pa.int8(), "1 when the proposal is optimal (advantage 1), else 0"),
+        Column("equals_expert", pa.int8(), "1 when the proposal equals the expert action, else 0"),
     ),
 }
 

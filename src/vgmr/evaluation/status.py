@@ -22,7 +22,8 @@ from vgmr.models.store import CheckpointStore
 
 # What each trained stage's fingerprint reads: config sections or fields (model sections by
 # their training fields), and the stages whose outputs it trains on. The data fields are
-# those of the collections it trains on (demos, the vision stage's boards, the rollouts).
+# those of the collections it trains on (demos, the vision stage's boards, the rollouts, the
+# trigger's closed-loop states).
 _ENV = ("env.level", "env.image_size", "env.max_steps")
 _DEMOS = tuple(f"data.{name}" for name in (
     "n_train_tasks", "n_configs", "history_len", "horizon", "shard_size", "demo_failure_rate", "branch_rate",
@@ -32,13 +33,16 @@ _PERCEPTION = tuple(f"data.{name}" for name in ("n_perception_tasks", "history_l
 _DESCRIBE = ("data.describe_rate", "data.describe_source", *_PERCEPTION)
 _ROLLOUTS = (*_DEMOS, *tuple(f"data.{name}" for name in (
     "n_rollout_tasks", "n_rollout_configs", "p_learner", "plan_noise_rate")), "planner.num_paths")
+_TRIGGER = ("data.n_trigger_tasks", "data.n_train_tasks", "data.n_rollout_tasks", "planner.num_paths",
+            "planner.beam_width", "vlm.history_len")
+"""what the trigger's closed-loop states depend on besides the env (`Pipeline.trigger_data_params`)"""
 STAGE_INPUTS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "vision": ((*_ENV, *_PERCEPTION, "vlm", "train_vision"), ()),
     "pretrain": ((*_ENV, *_DEMOS, *_DESCRIBE, "vlm", "train_policy"), ("vision",)),
     "posttrain": ((*_ENV, *_ROLLOUTS, *_DESCRIBE, "data.replay_rate", "vlm", "train_posttrain"), ("pretrain",)),
     "reflectvlm": ((*_ENV, *_ROLLOUTS, *_DESCRIBE, "data.replay_rate", "vlm", "train_posttrain"), ("pretrain",)),
     "critic": ((*_ENV, *_ROLLOUTS, "critic", "train_critic"), ("pretrain",)),
-    "trigger": ((*_ENV, *_ROLLOUTS, "trigger", "train_trigger"), ("posttrain",)),
+    "trigger": ((*_ENV, *_TRIGGER, "trigger", "train_trigger"), ("posttrain",)),
     "dynamics": ((*_ENV, *_ROLLOUTS, "dynamics", "train_dynamics"), ("pretrain",)),
 }
 

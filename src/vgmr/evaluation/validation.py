@@ -53,9 +53,9 @@ def critic_metrics(critic: Critic, rows: dict[str, Any]) -> dict[str, float]:
     return {"mae": float(np.abs(predicted - truth).mean()), "pearson_r": _pearson(predicted, truth), "n": len(truth)}
 
 
-def trigger_metrics(trigger: Trigger, hidden: torch.Tensor, labels: torch.Tensor) -> dict[str, float]:
-    """Precision, recall and accuracy of early exit at `trigger.config.threshold`."""
-    exit_ = (trigger.predict(hidden).cpu() >= trigger.config.threshold).numpy()
+def trigger_metrics(trigger: Trigger, features: torch.Tensor, labels: torch.Tensor) -> dict[str, float]:
+    """Precision, recall and accuracy of early exit at `trigger.config.threshold` (`features`: what it reads)."""
+    exit_ = (trigger.predict(features).cpu() >= trigger.config.threshold).numpy()
     right = labels.cpu().numpy() > 0.5
     true_positive = float((exit_ & right).sum())
     return {"threshold": trigger.config.threshold, "precision": true_positive / max(exit_.sum(), 1),
@@ -131,12 +131,14 @@ def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 
     ("vision", when the vision stage ran), whether the reflect prompt reads the feedback
     ("feedback_sensitivity"), and the imagination diagnostics of `vgmr.evaluation.imagination`
     on the post-trained policy's own closed-loop states ("closed_loop": `per_task` states a task,
-    split over `processes`). Where the pipeline's datasets are on the disk, the critic, the
+    split over `processes`), and the trigger on every state of those episodes ("trigger_closed_loop":
+    `vgmr.evaluation.trigger_diagnostics`). Where the pipeline's datasets are on the disk, the critic, the
     trigger and the dynamics on their validation splits (at most `limit` rows each); a fresh
     clone has the shipped models but not their data, and skips those ("skipped")."""
     from vgmr.agents.value_guided import ValueGuidedAgent
     from vgmr.evaluation.accuracy import describe_accuracy, feedback_sensitivity, proposal_accuracy, vision_accuracy
     from vgmr.evaluation.imagination import closed_loop_diagnostics
+    from vgmr.evaluation.trigger_diagnostics import trigger_closed_loop
     from vgmr.models.dynamics import SimDynamics
 
     cfg = pipeline.config
@@ -155,6 +157,8 @@ def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 
                                                            cfg.env.image_size, max_states=per_task * len(heldout_seeds))
     metrics["closed_loop"] = closed_loop_diagnostics(cfg, str(pipeline.root.parent), list(heldout_seeds), per_task,
                                                      processes)
+    metrics["trigger_closed_loop"] = trigger_closed_loop(policies["posttrain"], pipeline.load_trigger(), cfg,
+                                                         list(heldout_seeds), cfg.env.max_steps + 1)
     missing = [name for name in ("demos", "rollouts", "trigger")
                if not (pipeline.data_dir(name) / "manifest.json").is_file()]
     if missing:
@@ -167,6 +171,7 @@ def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 
 
 def _split_metrics(pipeline: Any, limit: int) -> dict[str, dict[str, float]]:
     """The critic, the trigger and the dynamics on their validation splits (at most `limit` rows each)."""
+    from vgmr.evaluation.trigger_diagnostics import read_trigger_states
     from vgmr.training import components
 
     cfg = pipeline.config
@@ -175,9 +180,11 @@ def _split_metrics(pipeline: Any, limit: int) -> dict[str, dict[str, float]]:
     critic_rows = components.stack_rows(validation_rows(
         components.image_rows(sources, "critic", components.CRITIC_COLUMNS), cfg.train_critic, cfg.seed, limit))
     metrics = {"critic": critic_metrics(critic, critic_rows)}
-    hidden, labels = components.trigger_tensors(pipeline.data_dir("trigger") / "trigger")
+    trigger = pipeline.load_trigger()
+    rows = read_trigger_states(pipeline.data_dir("trigger") / "trigger")
+    features, labels = components.trigger_examples(trigger, rows)
     _, val = split_indices(len(labels), cfg.train_trigger.val_fraction, cfg.seed)
-    metrics["trigger"] = trigger_metrics(pipeline.load_trigger(), hidden[val], labels[val])
+    metrics["trigger"] = trigger_metrics(trigger, features[val], labels[val])
     sources = [pipeline.data_dir(name) / "dynamics" for name in ("demos", "rollouts")]
     transitions = components.stack_rows(validation_rows(
         components.image_rows(sources, "dynamics", components.DYNAMICS_COLUMNS), cfg.train_dynamics, cfg.seed, limit))

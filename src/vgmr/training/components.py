@@ -18,14 +18,12 @@ import torch
 from torch.utils.data import ConcatDataset, Dataset, TensorDataset
 
 from vgmr.config import TrainConfig
-from vgmr.data import ImageDataset, read_dataset
-from vgmr.data.shards import collect_shards
+from vgmr.data import ImageDataset
 from vgmr.env import State, Task
-from vgmr.models import Context, Critic, Trigger, VLMPolicy
+from vgmr.models import Critic, Trigger
 from vgmr.models.dynamics import DiffusionDynamics
 from vgmr.models.validity import ValidityModel, action_validity
 from vgmr.training.loop import FitResult, fit
-from vgmr.training.policy import task_colors
 
 CRITIC_COLUMNS = ("image", "future_image", "goal_image", "plan", "delta_d")
 DYNAMICS_COLUMNS = ("image", "action", "next_image")
@@ -55,13 +53,19 @@ class CriticObjective(torch.nn.Module):
 
 
 class TriggerObjective(torch.nn.Module):
+    """Eq. 6 in training; on validation (eval mode), the error at p = 0.5 when `trigger.early_stop` is
+    "accuracy" (the paper's choice of the best epoch), else eq. 6 again."""
+
     def __init__(self, trigger: Trigger):
         super().__init__()
         self.trigger = trigger
 
     def forward(self, batch: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
-        hidden, labels = batch
-        return self.trigger.loss(self.trigger(hidden), labels)
+        features, labels = batch
+        logits = self.trigger(features)  # (B,)
+        if not self.training and self.trigger.config.early_stop == "accuracy":
+            return ((logits >= 0).float() != labels.to(logits.device)).float().mean()
+        return self.trigger.loss(logits, labels)
 
 
 class DynamicsObjective(torch.nn.Module):
@@ -134,57 +138,26 @@ def train_validity(model: ValidityModel, sources: Sequence[str | Path], config: 
                save=model.save_pretrained, load=load, seed=seed, run_config=run_config)
 
 
-TRIGGER_INPUTS = ("task_seed", "config", "step", "task", "goal_image", "image", "history", "expert_action")
+def trigger_examples(trigger: Trigger, rows: Sequence[dict[str, Any]]) -> tuple[torch.Tensor, torch.Tensor]:
+    """(what `trigger` reads of each proposal (N, input_size), its labels (N,)) of closed-loop trigger rows
+    (`vgmr.evaluation.trigger_diagnostics.read_trigger_states`): 1 where the proposal is optimal, or,
+    with `trigger.label` "expert", where it equals the expert's action."""
+    hidden = torch.as_tensor(np.stack([row["hidden"] for row in rows])) if trigger.reads_hidden else None  # (N, D)
+    features = trigger.features(hidden, [row["log_probs"] for row in rows]).cpu()  # (N, F)
+    label = "optimal" if trigger.config.label == "optimal" else "equals_expert"
+    return features, torch.tensor([float(row[label]) for row in rows])
 
 
-@torch.no_grad()
-def trigger_rows(policy: VLMPolicy, rows: Sequence[dict[str, Any]], batch_size: int = 32) -> list[dict[str, Any]]:
-    """Trigger dataset rows of `policy` on propose rows: e_t, the proposal and its label.
+def train_trigger(trigger: Trigger, rows: Sequence[dict[str, Any]], config: TrainConfig, out_dir: Path,
+                  fingerprint: str, seed: int = 0, run_config: Any = None) -> FitResult:
+    """Eq. 6 on `trigger_examples` of `rows`, the best epoch chosen by `trigger.early_stop`."""
+    features, labels = trigger_examples(trigger, rows)
 
-    e_t is the last-layer state of the proposal's last output token; the label is 1
-    when the proposal equals the expert's action (section 3.4).
-    """
-    out = []
-    for start in range(0, len(rows), batch_size):
-        batch = rows[start:start + batch_size]
-        contexts = [Context(r["goal_image"], r["image"], list(r["history"]), task_colors(r["task"])) for r in batch]
-        top = [p.actions[0] for p in policy.propose(contexts, width=1)]
-        hidden = policy.hidden_state(contexts, top).float().cpu().numpy()  # (b, D)
-        out += [{"task_seed": r["task_seed"], "config": r["config"], "step": r["step"], "hidden": h.tolist(),
-                 "proposal": a, "expert_action": r["expert_action"], "label": int(a == r["expert_action"])}
-                for r, a, h in zip(batch, top, hidden)]
-    return out
-
-
-def collect_trigger_data(policy: VLMPolicy, propose_source: Path, out_dir: Path, params: dict[str, Any],
-                         shard_size: int) -> dict[str, Any]:
-    """The trigger dataset of `policy` on every stored propose row, sharded by task seed and
-    resumable like the other collections (`params` names the policy and the rollouts)."""
-    propose = ImageDataset(propose_source, "propose", columns=TRIGGER_INPUTS)
-    by_seed: dict[int, list[int]] = {}
-    for index, seed in enumerate(read_dataset(propose_source, "propose", columns=["task_seed"]).column(0).to_pylist()):
-        by_seed.setdefault(seed, []).append(index)
-
-    def collect_task(seed: int) -> dict[str, list[dict[str, Any]]]:
-        return {"trigger": trigger_rows(policy, [propose[i] for i in by_seed[seed]])}
-
-    return collect_shards(out_dir, params, sorted(by_seed), shard_size, ["trigger"], collect_task, "trigger data")
-
-
-def trigger_tensors(source: str | Path) -> tuple[torch.Tensor, torch.Tensor]:
-    """(hidden states e_t (N, D), labels (N,)) of a stored trigger dataset."""
-    table = read_dataset(source, "trigger", columns=["hidden", "label"])
-    hidden = torch.tensor(np.array(table.column("hidden").to_pylist(), dtype=np.float32))  # (N, D)
-    return hidden, torch.tensor(table.column("label").to_pylist(), dtype=torch.float32)
-
-
-def train_trigger(trigger: Trigger, hidden: torch.Tensor, labels: torch.Tensor, config: TrainConfig,
-                  out_dir: Path, fingerprint: str, seed: int = 0, run_config: Any = None) -> FitResult:
     def load(path: Path) -> None:
         trigger.load_state_dict(Trigger.from_pretrained(path, device=trigger.device).state_dict())
 
     def collate(items):
-        return torch.stack([h for h, _ in items]), torch.stack([y for _, y in items])
+        return torch.stack([x for x, _ in items]), torch.stack([y for _, y in items])
 
-    return fit(TriggerObjective(trigger), TensorDataset(hidden, labels), config, out_dir, collate, fingerprint,
+    return fit(TriggerObjective(trigger), TensorDataset(features, labels), config, out_dir, collate, fingerprint,
                save=trigger.save_pretrained, load=load, seed=seed, run_config=run_config)

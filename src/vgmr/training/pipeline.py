@@ -8,7 +8,8 @@
     posttrain  ours: D ∪ D_1 with propose + reflect (Δd) examples      checkpoints/posttrain
     reflectvlm ReflectVLM: D ∪ D_1 with propose + future-image examples checkpoints/reflectvlm
     critic     Δd from (I_t, I_{t+H}, I_g), demos + rollouts           checkpoints/critic
-    trigger    confidence of the post-trained policy's proposals       data/trigger, checkpoints/trigger
+    trigger    confidence of the post-trained policy's proposals, on   data/trigger, checkpoints/trigger
+               its own closed-loop states of unseen train boards
     dynamics   diffusion next-frame model on all transitions           checkpoints/dynamics
     validity   noisy expert episodes on more boards, and which actions  data/validity,
                the env accepts at each of their states                  checkpoints/validity
@@ -24,7 +25,7 @@ import contextlib
 import hashlib
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import ContextManager
@@ -179,14 +180,15 @@ class Pipeline:
                      self.checkpoint("vision"), key, seed=cfg.seed, run_config=cfg)
 
     @staticmethod
-    def board_seeds(field: str, count: int) -> list[int]:
-        """The first `count` train seeds that are neither tuning nor held-out ones (`field` names the
-        config field that asked, for the error)."""
-        reserved = set(load_seeds("tuning")) | set(load_seeds("heldout"))
+    def board_seeds(field: str, count: int, exclude: Collection[int] = ()) -> list[int]:
+        """The first `count` train seeds that are neither tuning nor held-out ones, nor in `exclude`
+        (`field` names the config field that asked, for the error)."""
+        reserved = set(load_seeds("tuning")) | set(load_seeds("heldout")) | set(exclude)
         seeds = [seed for seed in load_seeds("train") if seed not in reserved]
         if count > len(seeds):
             raise ValueError(f"data.{field}={count}; allowed: at most {len(seeds)}, "
-                             "the train seeds that are not tuning or held-out ones")
+                             "the train seeds that are not tuning or held-out ones"
+                             + (" nor boards the policy was trained on" if exclude else ""))
         return seeds[:count]
 
     def collect_perception(self) -> dict:
@@ -271,17 +273,40 @@ class Pipeline:
     def _trigger(self) -> None:
         cfg = self.config
         key = fingerprint("trigger", training_fields(cfg.trigger), asdict(cfg.train_trigger), cfg.seed,
-                          self._data_fingerprint("rollouts"), self.model_fingerprint("posttrain"))
+                          self.trigger_data_params())
         out = self.checkpoint("trigger")
         if is_up_to_date(out, key):
             return  # skip loading the policy as well
-        data = self.data_dir("trigger")
-        params = {"policy": self.model_fingerprint("posttrain"), "rollouts": self._data_fingerprint("rollouts")}
-        components.collect_trigger_data(self.load_policy("posttrain"), self.data_dir("rollouts") / "propose", data,
-                                        params, cfg.data.shard_size)
-        hidden, labels = components.trigger_tensors(data / "trigger")
-        components.train_trigger(Trigger(cfg.trigger, seed=cfg.seed), hidden, labels, cfg.train_trigger, out, key,
-                                 seed=cfg.seed, run_config=cfg)
+        from vgmr.evaluation.trigger_diagnostics import read_trigger_states
+
+        self.collect_trigger_states()
+        components.train_trigger(Trigger(cfg.trigger, seed=cfg.seed), read_trigger_states(
+            self.data_dir("trigger") / "trigger"), cfg.train_trigger, out, key, seed=cfg.seed, run_config=cfg)
+
+    def trigger_seeds(self) -> list[int]:
+        """The `data.n_trigger_tasks` board seeds (`board_seeds`) whose closed-loop states train the trigger,
+        after the first max(n_train_tasks, n_rollout_tasks) train seeds: the boards the policy never trained on."""
+        data = self.config.data
+        trained = load_seeds("train")[: max(data.n_train_tasks, data.n_rollout_tasks)]
+        return self.board_seeds("n_trigger_tasks", data.n_trigger_tasks, exclude=trained)
+
+    def trigger_data_params(self) -> dict:
+        """What the trigger's closed-loop states depend on: the post-trained policy, the boards, the env and
+        the W candidates the planner proposes."""
+        cfg = self.config
+        return {"policy": self.model_fingerprint("posttrain"), "seeds": self.trigger_seeds(), "level": cfg.env.level,
+                "image_size": cfg.env.image_size, "max_steps": cfg.env.max_steps,
+                "width": max(cfg.planner.num_paths, cfg.planner.beam_width), "history_len": cfg.vlm.history_len}
+
+    def collect_trigger_states(self, max_shards: int | None = None) -> dict | None:
+        """The post-trained policy's closed-loop states on `trigger_seeds` (data/trigger, resumable: an
+        interruption loses the shard in progress); the manifest, or None when `max_shards` new shards
+        stopped it early."""
+        # the closed-loop walk and its labels are the evaluation's (`policy_steps`), which sits above training
+        from vgmr.evaluation.trigger_diagnostics import collect_trigger_states
+
+        return collect_trigger_states(self.load_policy("posttrain"), self.trigger_seeds(), self.config,
+                                      self.data_dir("trigger"), self.trigger_data_params(), max_shards=max_shards)
 
     def _dynamics(self) -> None:
         cfg = self.config
