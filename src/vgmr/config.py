@@ -115,8 +115,11 @@ class TriggerConfig:
     """w*alpha_3 of eq. 6: weight of the positive (proposal = expert) term of the BCE; < 1 down-weights the
     majority class"""
     threshold: float = 0.5
-    """confidence at or above which the planner exits early with the proposal; at `default`, the most successful
-    threshold whose time per step stays within 0.6x ReflectVLM's on the tuning tasks (results/default/tuning/)"""
+    """confidence at or above which the planner exits early with the proposal. The rule that chooses it
+    (`vgmr.evaluation.threshold.choose_threshold`, from episode files of ours at several thresholds on
+    seeds/tuning.txt): the lowest reflect rate whose success is within 3 points of ours_always_reflect's on the
+    same tasks. `default`'s 0.5 predates that rule: it was the most successful threshold within 0.6x ReflectVLM's
+    time per step on the tuning tasks, for the trigger of 2026-12-16 (results/default/tuning/)"""
 
     INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = ("threshold",)
 
@@ -282,6 +285,10 @@ class PlannerConfig:
     back to it); False: the paper's planner, which imagines every step"""
     use_trigger: bool = True
     """exit early with the proposal when the trigger's confidence reaches trigger.threshold"""
+    never_confident_when_refused_or_tried: bool = True
+    """a hand rule over the trigger: a proposal that this image refused earlier in the episode (with avoid_refused),
+    or that the episode already tried at this image (with replay_observed), never exits early, whatever the
+    trigger's confidence; False: the trigger alone decides, as in the paper's planner"""
     aggregation: str = "decode"
     """how the K reflect contexts become one action: decode (eqs. 3-4), best_of_n, majority"""
     value: str = "critic"
@@ -435,6 +442,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "dynamics.pretrained_dir": "checkpoints/instruct-pix2pix",
         "dynamics.num_inference_steps": 20, "dynamics.guidance_scale": 7.5, "dynamics.dtype": "float16",
         "planner.avoid_refused": False, "planner.replay_observed": False,  # the paper's planner
+        "planner.never_confident_when_refused_or_tried": False,
         # LLaVA-1.5's fine-tuning learning rate (a 13B model, not a from-scratch one).
         "train_policy.lr": 2e-5, "train_posttrain.lr": 2e-5,
         "train_critic.max_epochs": 100, "train_critic.schedule": "constant", "train_dynamics.max_epochs": 30,

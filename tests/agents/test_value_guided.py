@@ -198,6 +198,23 @@ def test_a_proposal_already_tried_at_this_image_never_exits_early_when_replaying
     assert info.get("never_confident") == ("tried" if replay else None) and ("confidence" in info) != replay
 
 
+def test_without_the_hand_rule_the_trigger_decides_at_a_proposal_already_tried(setting):
+    policy, env, obs = setting
+    trigger = Trigger(load_config("smoke").trigger)
+    with torch.no_grad():
+        trigger.net[-1].bias.fill_(20.0)  # confident whatever the hidden state
+    config = PlannerConfig(**{**ORACLE.__dict__, "use_trigger": True, "replay_observed": True,
+                              "never_confident_when_refused_or_tried": False})
+    agent = ValueGuidedAgent(policy, SimDynamics(env), config, trigger=trigger)
+    history = ["pick up blue"]
+    proposed = policy.propose([Context(obs["goal_image"], obs["image"], history, list(TASK.colors))])[0].actions[0]
+    agent.observed.chose(obs["image"], proposed)
+    agent.observed.observe(np.zeros_like(obs["image"]), [*history, proposed])
+    action, info = agent.act(obs, history)
+    assert action == proposed and not info["reflected"] and "never_confident" not in info
+    assert info["confidence"] > 0.99
+
+
 def test_a_trigger_on_the_proposal_s_confidence_reads_no_hidden_state(setting, monkeypatch):
     import dataclasses
 

@@ -84,10 +84,13 @@ class ValueGuidedAgent:
         with timed(seconds, "propose"):
             proposed, proposal, refused, log_probs = self._propose(obs, context)
         info: dict[str, Any] = {"proposed": proposed, "reflected": False, "seconds": seconds}
-        # Never confident: a refused proposal, nor, when replaying, one the episode already tried at
-        # this very image (it came back here, so reflection should see what that action did).
+        # Never confident (`never_confident_when_refused_or_tried`): a refused proposal, nor, when replaying,
+        # one the episode already tried at this very image (it came back here, so reflection should see
+        # what that action did).
         tried = self.config.replay_observed and self.observed.next_image(obs["image"], proposed) is not None
         never_confident = "refused" if proposed in refused else "tried" if tried else None
+        if not self.config.never_confident_when_refused_or_tried:
+            never_confident = None
         if self.config.use_trigger and never_confident:
             info["never_confident"] = never_confident
         elif self.config.use_trigger:
