@@ -226,7 +226,8 @@ def trigger_diagnostics_figure(runs: dict[str, dict]) -> plt.Figure:
     "optimal". Left: reliability (mean confidence per bin against the share of optimal proposals in it).
     Right: per threshold, the reflect rate and the share of the non-optimal proposals sent to reflection.
     Rates with 95 % Wilson intervals; each trigger's own threshold dotted."""
-    figure, axes = plt.subplots(1, 2, figsize=(8, 3.4), layout="constrained")
+    # constrained layout makes room for the legends below the axes, where they cover no point
+    figure, axes = plt.subplots(1, 2, figsize=(9, 4.2), layout="constrained")
     axes[0].plot([0, 1], [0, 1], color="gray", linewidth=0.8, linestyle=":", label="calibrated")
     for (name, metrics), color in zip(runs.items(), plt.rcParams["axes.prop_cycle"].by_key()["color"]):
         m = metrics["optimal"]
@@ -252,11 +253,11 @@ def trigger_diagnostics_figure(runs: dict[str, dict]) -> plt.Figure:
     axes[0].set_ylabel("share of proposals optimal")
     axes[0].set_title(f"reliability on {base['n']} closed-loop states\n(base rate {base['base_rate']:.2f}; "
                       "95 % Wilson interval)", fontsize=9)
-    axes[0].legend(fontsize=6, loc="upper left")
+    axes[0].legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.18))
     axes[1].set_xlabel("threshold (exit early at confidence >= it)")
     axes[1].set_ylabel("% of states / of non-optimal proposals")
     axes[1].set_ylim(0, 100)
     axes[1].set_title("reflect rate and non-optimal proposals sent to reflection\n(bands: 95 % Wilson interval; "
                       "dotted: the configured threshold)", fontsize=9)
-    axes[1].legend(fontsize=6, loc="lower right")
+    axes[1].legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.18))
     return figure
