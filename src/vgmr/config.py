@@ -137,8 +137,10 @@ class ValidityConfig:
     """channels of the four stages"""
     embedding_size: int = 16
     """channels of the stem convolution"""
-    threshold: float = 0.5
-    """probability of "accepted" below which an imagined future keeps the current image"""
+    threshold: float = 0.8
+    """probability of "accepted" below which an imagined future keeps the current image; at `default`, the threshold
+    of the highest balanced accuracy on the planner's first actions at tuning tasks' closed-loop states
+    (experiments/validity_gate/run.py, results/default/probes/validity_gate/)"""
 
     INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = ("threshold",)
 
@@ -170,9 +172,10 @@ class DynamicsConfig:
     """classifier-free guidance on the action; 1 turns it off (one UNet pass per step instead of two)"""
     image_guidance_scale: float = 1.5
     """InstructPix2Pix only: guidance on the current image"""
-    gate_refusals: bool = True
+    gate_refusals: bool = False
     """imagine the current image unchanged where the validity model says the env refuses the action, as the env
-    shows it; False: the UNet imagines every action, as the paper's dynamics do"""
+    shows it (the runs of the paper's planner under results/paper_planner/ turn it on); False: the UNet imagines
+    every action, as the paper's dynamics do, and as the runs under results/default/ were made"""
     dtype: str = "float32"
     """dtype the UNet samples in: float32 (the same images on every CPU, and faster than bfloat16 on CPUs without
     bfloat16 hardware), bfloat16 (1.5-2.3x faster on CPUs with AVX-512 BF16 / AMX, docs/measurements.md) or
@@ -199,9 +202,10 @@ class DataConfig:
     executed, train the trigger: the train seeds outside the tuning and held-out ones that follow the first
     max(n_train_tasks, n_rollout_tasks), on which the policy was trained, so that the states are those it meets
     on boards it never saw"""
-    n_validity_tasks: int = 600
-    """boards whose noisy expert episodes (validity_noise_rate) train the validity model: the first train seeds
-    outside the tuning and held-out ones, configurations 0 and 1"""
+    n_validity_tasks: int = 500
+    """boards whose noisy expert episodes (validity_noise_rate) train the validity model, with each state's
+    held-piece variant (`vgmr.data.validity`): the first train seeds outside the tuning and held-out ones,
+    configurations 0 and 1"""
     validity_noise_rate: float = 0.5
     """per step of those episodes, probability of a non-expert action: they wander off the expert's path, into the
     states (a blocked piece in the hand, a successor in the way) where the env refuses what a policy proposes"""
@@ -382,7 +386,7 @@ class Config:
     """the critic (MSE on Δd)"""
     train_trigger: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3))
     """the trigger (eq. 6)"""
-    train_validity: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3, schedule="cosine", max_epochs=6))
+    train_validity: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3, schedule="cosine", max_epochs=5))
     """the validity model (BCE over the task's actions at every stored state)"""
     # Its one epoch takes 1-2 hours on a 2-core CPU: a checkpoint every 200 steps bounds what an
     # interrupted run loses to those steps (a resumed epoch replays the same order).

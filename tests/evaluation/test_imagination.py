@@ -36,10 +36,12 @@ def test_true_futures_read_as_imagined_ones_when_the_dynamics_are_the_simulator(
     cfg, policy, critic = smoke
     sim = SimDynamics(image_size=cfg.env.image_size)
     sim.bind(generate_task(0, level=cfg.env.level))
-    counts = diagnose_task(0, cfg, {"policy": policy, "critic": critic, "dynamics": sim}, per_task=3)
+    counts = diagnose_task(0, cfg, {"policy": policy, "critic": critic, "unet": sim, "dynamics": sim}, per_task=3)
     metrics = summarize(counts)
     assert metrics["states"] == counts["states"] >= 1
-    d, c = metrics["dynamics"], metrics["critic"]
+    assert {k[5:]: v for k, v in counts.items() if k.startswith("unet_")} == \
+        {k[6:]: v for k, v in counts.items() if k.startswith("gated_")}
+    d, c = metrics["dynamics_gated"], metrics["critic"]
     assert d["n_accepted"] + d["n_refused"] == metrics["states"] * cfg.planner.num_paths
     assert d["n_refused"] == 0 or d["refused_drawn_changed"] == 0  # the simulator draws nothing for a refusal
     assert d["n_accepted"] == 0 or d["accepted_drawn_unchanged"] == 0
@@ -48,4 +50,4 @@ def test_true_futures_read_as_imagined_ones_when_the_dynamics_are_the_simulator(
     for key in ("reflection_oracle_sim", "reflection_critic_diffusion"):
         r = metrics[key]
         assert r["reflected_optimal"] - r["proposal_optimal"] == pytest.approx(r["fixed"] - r["broke"])
-    assert len(table(metrics)) == 9
+    assert len(table(metrics)) == 10

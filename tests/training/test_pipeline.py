@@ -43,6 +43,7 @@ def test_inference_settings_retrain_nothing_and_reach_the_loaded_models(trained)
     outputs = sorted(p for p in trained.root.rglob("*") if p.is_file())
     stamps = {p: p.stat().st_mtime_ns for p in outputs}
     config = load_config("smoke", trigger__threshold=0.9, vlm__num_candidates=2, validity__threshold=0.7,
+                         dynamics__gate_refusals=True,
                          dynamics__num_inference_steps=2, dynamics__guidance_scale=3.0, dynamics__dtype="bfloat16")
     retuned = Pipeline(config, results=trained.root.parent)
     for stage in STAGES:

@@ -112,6 +112,18 @@ KINDS: dict[str, tuple[Column, ...]] = {
         Column("valid", pa.bool_(), "the action parsed and its preconditions held"),
         Column("failed", pa.bool_(), "the action was valid but failed (a failed insert drops the piece lying)"),
     ),
+    # Boards for the validity model: the states of noisy expert episodes, and beside each state with an empty hand the
+    # same board with a random off-board piece in the hand (`vgmr.data.validity`).
+    "boards": (
+        Column("task_seed", pa.int64(), COMMON[0].doc),
+        Column("config", pa.int32(), COMMON[1].doc),
+        Column("step", pa.int32(), COMMON[2].doc),
+        Column("variant", pa.bool_(), "the board with a piece put in the hand, not a state the episode reached"),
+        Column("task", _JSON, COMMON[3].doc),
+        Column("state", _JSON, COMMON[4].doc),
+        Column("goal_image", _PNG, COMMON[5].doc),
+        Column("image", _PNG, "the image of the row's state, PNG"),
+    ),
     # Trigger (what it reads of a proposal -> 1 if the proposal is optimal): written by the trigger stage under
     # data/trigger/, one row per state of the post-trained policy's closed-loop episodes, because it needs that VLM.
     "trigger": (

@@ -5,11 +5,12 @@ tasks, each labelled with the expert's action (`policy_steps`). At each state:
 
 - dynamics: the planner's K first actions imagined one step ahead, against the env's next image:
   PSNR where the env accepts the action, and how often a refused action is drawn as a change
-  (> 1 % of the pixels) or an accepted one as no change;
-- critic: the K paths of the planner's search, valued on their imagined futures and on the true
+  (> 1 % of the pixels) or an accepted one as no change; for the UNet alone ("unet") and behind
+  the validity model's gate ("gated"), the dynamics the paper's planner runs with here;
+- critic: the K paths of the planner's search (gated futures), valued on their imagined futures and on the true
   futures of the same plans: the share of the pairs with different true Δd that each orders as
   the truth does, and the estimate on paths whose first action the env refuses;
-- reflection: {oracle, critic} x {sim, diffusion}, reflecting at every state with the memory off:
+- reflection: {oracle, critic} x {sim, diffusion (gated)}, reflecting at every state with the memory off:
   how often the answer is optimal, and the optimal proposals it broke and the others it fixed.
 
 `diagnose_task` does one task and returns raw counts, so that tasks can be split over processes;
@@ -116,7 +117,8 @@ def critic_counts(step: ExpertStep, policy: VLMPolicy, dynamics: Dynamics, sim: 
 
 
 def diagnose_task(seed: int, config: Config, models: dict[str, Any], per_task: int) -> Counter:
-    """Every count of the module's diagnostics on task `seed` (`models`: policy, critic, dynamics)."""
+    """Every count of the module's diagnostics on task `seed` (`models`: policy, critic, unet and the
+    gated dynamics the search imagines with)."""
     from vgmr.agents.value_guided import ValueGuidedAgent  # agents sit above evaluation's helpers
 
     policy, critic, imagined = models["policy"], models["critic"], models["dynamics"]
@@ -130,7 +132,9 @@ def diagnose_task(seed: int, config: Config, models: dict[str, Any], per_task: i
     for step in policy_steps(policy, seed, config, per_task):
         context = Context(step.obs["goal_image"], step.obs["image"], step.history, step.obs["colors"])
         actions = policy.propose([context], width=config.planner.num_paths)[0].actions
-        counts.update({f"dynamics_{k}": v for k, v in dynamics_counts(step, actions, imagined, sim).items()})
+        for name in ("unet", "gated"):
+            dynamics = models["unet"] if name == "unet" else imagined
+            counts.update({f"{name}_{k}": v for k, v in dynamics_counts(step, actions, dynamics, sim).items()})
         counts.update({f"critic_{k}": v for k, v in critic_counts(step, policy, imagined, sim, critic, config).items()})
         for (value, futures), agent in agents.items():
             reflected = reflection_counts(agent, step)
@@ -146,11 +150,12 @@ def summarize(counts: Counter) -> dict[str, Any]:
         return counts[part] / counts[whole] if counts[whole] else float("nan")
 
     result: dict[str, Any] = {"states": counts["states"]}
-    result["dynamics"] = {
-        "psnr_accepted": share("dynamics_psnr_accepted_sum", "dynamics_accepted"),
-        "refused_drawn_changed": share("dynamics_refused_drawn_changed", "dynamics_refused"),
-        "accepted_drawn_unchanged": share("dynamics_accepted_drawn_unchanged", "dynamics_accepted"),
-        "n_accepted": counts["dynamics_accepted"], "n_refused": counts["dynamics_refused"]}
+    for name in ("unet", "gated"):
+        result[f"dynamics_{name}"] = {
+            "psnr_accepted": share(f"{name}_psnr_accepted_sum", f"{name}_accepted"),
+            "refused_drawn_changed": share(f"{name}_refused_drawn_changed", f"{name}_refused"),
+            "accepted_drawn_unchanged": share(f"{name}_accepted_drawn_unchanged", f"{name}_accepted"),
+            "n_accepted": counts[f"{name}_accepted"], "n_refused": counts[f"{name}_refused"]}
     result["critic"] = {
         "ranking_imagined": share("critic_right_imagined", "critic_pairs_imagined"),
         "ranking_true": share("critic_right_true", "critic_pairs_true"),
@@ -169,12 +174,14 @@ def summarize(counts: Counter) -> dict[str, Any]:
 
 def table(metrics: dict[str, Any]) -> list[str]:
     """`summarize`'s metrics as lines to print."""
-    d, c = metrics["dynamics"], metrics["critic"]
-    lines = [
-        f"closed-loop states of the post-trained policy: {metrics['states']} (episode memory off)",
-        f"dynamics, one step ahead: PSNR {d['psnr_accepted']:.1f} dB on {d['n_accepted']} accepted actions; "
-        f"refused drawn as a change {d['refused_drawn_changed']:.1%} of {d['n_refused']}; "
-        f"accepted drawn as no change {d['accepted_drawn_unchanged']:.1%}",
+    c = metrics["critic"]
+    lines = [f"closed-loop states of the post-trained policy: {metrics['states']} (episode memory off)"]
+    for name, label in (("unet", "the UNet alone"), ("gated", "behind the validity gate")):
+        d = metrics[f"dynamics_{name}"]
+        lines.append(f"dynamics one step ahead, {label}: PSNR {d['psnr_accepted']:.1f} dB on {d['n_accepted']} "
+                     f"accepted actions; refused drawn as a change {d['refused_drawn_changed']:.1%} of "
+                     f"{d['n_refused']}; accepted drawn as no change {d['accepted_drawn_unchanged']:.1%}")
+    lines += [
         f"critic, ranking of the K paths: imagined futures {c['ranking_imagined']:.1%} of {c['n_pairs_imagined']} "
         f"pairs, true futures {c['ranking_true']:.1%} of {c['n_pairs_true']}",
         f"critic, paths whose first action is refused ({c['n_refused_paths']}): estimate {c['refused_estimate']:+.2f}, "
@@ -197,8 +204,9 @@ def _load(config: Config, results: str) -> None:
     from vgmr.models.store import CheckpointStore
 
     store = CheckpointStore(config, results)
+    gated = store.load_dynamics(gate=True)
     _WORKER.update(config=config, models={"policy": store.load_policy("posttrain"), "critic": store.load_critic(),
-                                          "dynamics": store.load_dynamics()})
+                                          "unet": gated.dynamics, "dynamics": gated})
 
 
 def _start(parent: int, config: Config, results: str) -> None:

@@ -129,7 +129,7 @@ class ValidityObjective(torch.nn.Module):
 
 def train_validity(model: ValidityModel, sources: Sequence[str | Path], config: TrainConfig, out_dir: Path,
                    fingerprint: str, seed: int = 0, run_config: Any = None) -> FitResult:
-    dataset = image_rows(sources, "demos", VALIDITY_COLUMNS)
+    dataset = image_rows(sources, "boards", VALIDITY_COLUMNS)
 
     def load(path: Path) -> None:
         model.load_state_dict(ValidityModel.from_pretrained(path, device=model.device).state_dict())

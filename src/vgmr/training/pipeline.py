@@ -35,6 +35,7 @@ from torch.utils.data import ConcatDataset, Dataset
 from vgmr.config import Config, training_fields
 from vgmr.data import DataError, check_params, collect_demos, collect_rollouts, load_manifest
 from vgmr.data.rollouts import PolicyCandidates
+from vgmr.data.validity import collect_boards
 from vgmr.errors import read_json
 from vgmr.models import Critic, RefusalGate, Trigger, ValidityModel, VLMPolicy
 from vgmr.models.dynamics import DiffusionDynamics
@@ -323,16 +324,14 @@ class Pipeline:
         self.collect_validity()
         key = fingerprint("validity", training_fields(cfg.validity), asdict(cfg.train_validity), cfg.seed,
                           self._data_fingerprint("validity"))
-        components.train_validity(ValidityModel(cfg.validity, seed=cfg.seed), [self.data_dir("validity") / "demos"],
+        components.train_validity(ValidityModel(cfg.validity, seed=cfg.seed), [self.data_dir("validity") / "boards"],
                                   cfg.train_validity, self.checkpoint("validity"), key, seed=cfg.seed, run_config=cfg)
 
     def collect_validity(self) -> dict:
-        """Noisy expert episodes (configurations 0 and 1) of the first `data.n_validity_tasks` board seeds:
-        states off the expert's path, where a policy's proposals are refused, with their images."""
+        """Noisy expert episodes (configurations 0 and 1) of the first `data.n_validity_tasks` board seeds,
+        with a held-piece variant of each state whose hand is empty (`vgmr.data.validity`)."""
         data, env = self.config.data, self.config.env
         seeds = self.board_seeds("n_validity_tasks", data.n_validity_tasks)
-        # The demos kind alone: the labels are the rules' verdicts on every action at each stored state.
-        return collect_demos(seeds, 2, self.data_dir("validity"), level=env.level, image_size=env.image_size,
-                             history_len=data.history_len, horizon=data.horizon, shard_size=data.shard_size,
-                             noise_rate=data.validity_noise_rate, retry_rate=data.demo_retry_rate,
-                             max_steps=env.max_steps, seed=self.config.seed, kinds=("demos",))
+        return collect_boards(seeds, 2, self.data_dir("validity"), level=env.level, image_size=env.image_size,
+                              noise_rate=data.validity_noise_rate, max_steps=env.max_steps,
+                              shard_size=data.shard_size, seed=self.config.seed)
