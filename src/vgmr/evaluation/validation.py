@@ -12,8 +12,10 @@ same 9:1 split that `vgmr.training.loop.fit` held out) and returns plain numbers
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-from collections.abc import Sequence
+import time
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -143,22 +145,29 @@ def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 
 
     cfg = pipeline.config
     policies = {name: pipeline.load_policy(name) for name in ("pretrain", "posttrain", "reflectvlm")}
-    metrics: dict[str, Any] = {name: proposal_accuracy(policy, heldout_seeds, 1, cfg.env.level, cfg.env.image_size)
-                               for name, policy in policies.items()}
+    where = (heldout_seeds, 1, cfg.env.level, cfg.env.image_size)
+    metrics: dict[str, Any] = {}
+    for name, policy in policies.items():
+        with _announced(f"proposal accuracy of {name}"):
+            metrics[name] = proposal_accuracy(policy, *where)
     if cfg.data.describe_rate > 0:  # what the vision tower reads off the images
         for name in ("pretrain", "posttrain"):
-            metrics[f"describe_{name}"] = describe_accuracy(policies[name], heldout_seeds, 1, cfg.env.level,
-                                                            cfg.env.image_size)
+            with _announced(f"describe accuracy of {name}"):
+                metrics[f"describe_{name}"] = describe_accuracy(policies[name], *where)
     if pipeline.uses_vision_stage():
-        metrics["vision"] = vision_accuracy(pipeline.load_vision(), heldout_seeds, 1, cfg.env.level, cfg.env.image_size)
+        with _announced("vision tower"):
+            metrics["vision"] = vision_accuracy(pipeline.load_vision(), *where)
     oracle_sim = ValueGuidedAgent(policies["posttrain"], SimDynamics(image_size=cfg.env.image_size),
                                   dataclasses.replace(cfg.planner, value="oracle", use_trigger=False))
-    metrics["feedback_sensitivity"] = feedback_sensitivity(oracle_sim, heldout_seeds, 1, cfg.env.level,
-                                                           cfg.env.image_size, max_states=per_task * len(heldout_seeds))
-    metrics["closed_loop"] = closed_loop_diagnostics(cfg, str(pipeline.root.parent), list(heldout_seeds), per_task,
-                                                     processes)
-    metrics["trigger_closed_loop"] = trigger_closed_loop(policies["posttrain"], pipeline.load_trigger(), cfg,
-                                                         list(heldout_seeds), cfg.env.max_steps + 1)
+    with _announced("feedback sensitivity"):
+        metrics["feedback_sensitivity"] = feedback_sensitivity(oracle_sim, *where,
+                                                               max_states=per_task * len(heldout_seeds))
+    with _announced("closed-loop imagination"):
+        metrics["closed_loop"] = closed_loop_diagnostics(cfg, str(pipeline.root.parent), list(heldout_seeds),
+                                                         per_task, processes)
+    with _announced("closed-loop trigger"):
+        metrics["trigger_closed_loop"] = trigger_closed_loop(policies["posttrain"], pipeline.load_trigger(), cfg,
+                                                             list(heldout_seeds), cfg.env.max_steps + 1)
     missing = [name for name in ("demos", "rollouts", "trigger")
                if not (pipeline.data_dir(name) / "manifest.json").is_file()]
     if missing:
@@ -167,6 +176,16 @@ def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 
                                      "trained on; `vgmr train all` collects them"}
         return metrics
     return {**metrics, **_split_metrics(pipeline, limit)}
+
+
+@contextlib.contextmanager
+def _announced(name: str) -> Iterator[None]:
+    """Print one line when the validation of `name` starts and one when it ends, so that a long
+    `vgmr validate` shows where it is."""
+    start = time.perf_counter()
+    print(f"validate: {name} ...", flush=True)
+    yield
+    print(f"validate: {name} done in {time.perf_counter() - start:.0f} s", flush=True)
 
 
 def _split_metrics(pipeline: Any, limit: int) -> dict[str, dict[str, float]]:
