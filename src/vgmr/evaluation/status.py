@@ -23,7 +23,7 @@ from vgmr.models.store import CheckpointStore
 # What each trained stage's fingerprint reads: config sections or fields (model sections by
 # their training fields), and the stages whose outputs it trains on. The data fields are
 # those of the collections it trains on (demos, the vision stage's boards, the rollouts, the
-# trigger's closed-loop states).
+# trigger's closed-loop states, the validity model's boards).
 _ENV = ("env.level", "env.image_size", "env.max_steps")
 _DEMOS = tuple(f"data.{name}" for name in (
     "n_train_tasks", "n_configs", "history_len", "horizon", "shard_size", "demo_failure_rate", "branch_rate",
@@ -44,6 +44,7 @@ STAGE_INPUTS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "critic": ((*_ENV, *_ROLLOUTS, "critic", "train_critic"), ("pretrain",)),
     "trigger": ((*_ENV, *_TRIGGER, "trigger", "train_trigger"), ("posttrain",)),
     "dynamics": ((*_ENV, *_ROLLOUTS, "dynamics", "train_dynamics"), ("pretrain",)),
+    "validity": ((*_ENV, "data.n_validity_tasks", "data.validity_noise_rate", "validity", "train_validity"), ()),
 }
 
 
