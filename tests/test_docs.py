@@ -17,20 +17,23 @@ def test_the_configuration_page_lists_every_field_with_its_docstring():
 
 
 ROOT = Path(__file__).parents[1]
-TABLE_START = "<!-- results table: vgmr summary --markdown --scale default -->"
 TABLE_END = "<!-- end of results table -->"
+TABLES = {"results": "vgmr summary --markdown --scale default",
+          "results/paper_planner": "vgmr summary --markdown --scale default --results results/paper_planner"}
 
 
-def test_the_readme_results_table_is_vgmr_summary_markdown_of_the_committed_summary():
+def test_the_readme_results_tables_are_vgmr_summary_markdown_of_the_committed_summaries():
     import pandas as pd
 
     from vgmr.evaluation.experiments import PAPER
     from vgmr.evaluation.summary import markdown_table
 
     text = (ROOT / "README.md").read_text()
-    shown = text.split(TABLE_START, 1)[1].split(TABLE_END, 1)[0].strip()
-    expected = markdown_table(pd.read_csv(ROOT / "results" / "default" / "summary.csv"), PAPER)
-    assert shown == expected, "README's results table is out of date: paste `vgmr summary --markdown --scale default`"
+    for results, command in TABLES.items():
+        start = f"<!-- results table: {command} -->"
+        shown = text.split(start, 1)[1].split(TABLE_END, 1)[0].strip()
+        expected = markdown_table(pd.read_csv(ROOT / results / "default" / "summary.csv"), PAPER)
+        assert shown == expected, f"README's table under {results}/ is out of date: paste `{command}`"
 
 
 def test_the_readme_stays_one_page_and_the_methods_page_lists_every_method():
