@@ -82,12 +82,18 @@ class DynamicsObjective(torch.nn.Module):
 def train_critic(critic: Critic, sources: Sequence[str | Path], config: TrainConfig, out_dir: Path,
                  fingerprint: str, seed: int = 0, run_config: Any = None) -> FitResult:
     dataset = image_rows(sources, "critic", CRITIC_COLUMNS)
+    return _fit_checkpointed(critic, CriticObjective(critic), dataset, stack_rows, config, out_dir, fingerprint,
+                             seed, run_config)
 
+
+def _fit_checkpointed(model: Any, objective: torch.nn.Module, dataset: Dataset, collate: Any, config: TrainConfig,
+                      out_dir: Path, fingerprint: str, seed: int, run_config: Any) -> FitResult:
+    """`fit` for a `CheckpointedModule`: its checkpoints are written and read back by its own class."""
     def load(path: Path) -> None:
-        critic.load_state_dict(Critic.from_pretrained(path, device=critic.device).state_dict())
+        model.load_state_dict(type(model).from_pretrained(path, device=model.device).state_dict())
 
-    return fit(CriticObjective(critic), dataset, config, out_dir, stack_rows, fingerprint,
-               save=critic.save_pretrained, load=load, seed=seed, run_config=run_config)
+    return fit(objective, dataset, config, out_dir, collate, fingerprint, save=model.save_pretrained, load=load,
+               seed=seed, run_config=run_config)
 
 
 def train_dynamics(dynamics: DiffusionDynamics, sources: Sequence[str | Path], config: TrainConfig, out_dir: Path,
@@ -130,12 +136,8 @@ class ValidityObjective(torch.nn.Module):
 def train_validity(model: ValidityModel, sources: Sequence[str | Path], config: TrainConfig, out_dir: Path,
                    fingerprint: str, seed: int = 0, run_config: Any = None) -> FitResult:
     dataset = image_rows(sources, "boards", VALIDITY_COLUMNS)
-
-    def load(path: Path) -> None:
-        model.load_state_dict(ValidityModel.from_pretrained(path, device=model.device).state_dict())
-
-    return fit(ValidityObjective(model), dataset, config, out_dir, validity_batch, fingerprint,
-               save=model.save_pretrained, load=load, seed=seed, run_config=run_config)
+    return _fit_checkpointed(model, ValidityObjective(model), dataset, validity_batch, config, out_dir, fingerprint,
+                             seed, run_config)
 
 
 def trigger_examples(trigger: Trigger, rows: Sequence[dict[str, Any]]) -> tuple[torch.Tensor, torch.Tensor]:
