@@ -172,10 +172,10 @@ class DynamicsConfig:
     """classifier-free guidance on the action; 1 turns it off (one UNet pass per step instead of two)"""
     image_guidance_scale: float = 1.5
     """InstructPix2Pix only: guidance on the current image"""
-    gate_refusals: bool = False
+    gate_refusals: bool = True
     """imagine the current image unchanged where the validity model says the env refuses the action, as the env
-    shows it (the runs of the paper's planner under results/paper_planner/ turn it on); False: the UNet imagines
-    every action, as the paper's dynamics do, and as the runs under results/default/ were made"""
+    shows it; False: the UNet imagines every action, as the paper's dynamics do (results/paper_planner/default/
+    ungated/ pairs the two)"""
     dtype: str = "float32"
     """dtype the UNet samples in: float32 (the same images on every CPU, and faster than bfloat16 on CPUs without
     bfloat16 hardware), bfloat16 (1.5-2.3x faster on CPUs with AVX-512 BF16 / AMX, docs/measurements.md) or
@@ -289,10 +289,11 @@ class PlannerConfig:
     back to it); False: the paper's planner, which imagines every step"""
     use_trigger: bool = True
     """exit early with the proposal when the trigger's confidence reaches trigger.threshold"""
-    never_confident_when_refused_or_tried: bool = True
+    never_confident_when_refused_or_tried: bool = False
     """a hand rule over the trigger: a proposal that this image refused earlier in the episode (with avoid_refused),
     or that the episode already tried at this image (with replay_observed), never exits early, whatever the
-    trigger's confidence; False: the trigger alone decides, as in the paper's planner"""
+    trigger's confidence; False: the trigger alone decides, as in the paper's planner (the rule set the reflect
+    rate of the trigger of 2026-12-16, which scored AUROC 0.53; the trigger of 2026-12-18 scores 0.87)"""
     aggregation: str = "decode"
     """how the K reflect contexts become one action: decode (eqs. 3-4), best_of_n, majority"""
     value: str = "critic"
@@ -446,7 +447,6 @@ PRESETS: dict[str, dict[str, Any]] = {
         "dynamics.pretrained_dir": "checkpoints/instruct-pix2pix",
         "dynamics.num_inference_steps": 20, "dynamics.guidance_scale": 7.5, "dynamics.dtype": "float16",
         "planner.avoid_refused": False, "planner.replay_observed": False,  # the paper's planner
-        "planner.never_confident_when_refused_or_tried": False,
         # LLaVA-1.5's fine-tuning learning rate (a 13B model, not a from-scratch one).
         "train_policy.lr": 2e-5, "train_posttrain.lr": 2e-5,
         "train_critic.max_epochs": 100, "train_critic.schedule": "constant", "train_dynamics.max_epochs": 30,

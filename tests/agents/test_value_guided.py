@@ -182,12 +182,13 @@ def test_explain_avoids_what_act_avoids_and_act_may_follow(setting, monkeypatch)
 
 
 @pytest.mark.parametrize("replay", [True, False])
-def test_a_proposal_already_tried_at_this_image_never_exits_early_when_replaying(setting, replay):
+def test_with_the_hand_rule_a_proposal_already_tried_at_this_image_never_exits_early_when_replaying(setting, replay):
     policy, env, obs = setting
     trigger = Trigger(load_config("smoke").trigger)
     with torch.no_grad():
         trigger.net[-1].bias.fill_(20.0)  # confident whatever the hidden state
-    config = PlannerConfig(**{**ORACLE.__dict__, "use_trigger": True, "replay_observed": replay})
+    config = PlannerConfig(**{**ORACLE.__dict__, "use_trigger": True, "replay_observed": replay,
+                              "never_confident_when_refused_or_tried": True})
     agent = ValueGuidedAgent(policy, SimDynamics(env), config, trigger=trigger)
     history = ["pick up blue"]
     proposed = policy.propose([Context(obs["goal_image"], obs["image"], history, list(TASK.colors))])[0].actions[0]

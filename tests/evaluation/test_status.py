@@ -55,6 +55,33 @@ def test_an_episode_file_is_current_only_with_the_record_it_would_run_with(tmp_p
     assert not current and "random_none.csv" in text and "missing" in text
 
 
+def test_fields_a_method_no_longer_reads_do_not_make_its_episodes_stale(tmp_path):
+    store = CheckpointStore(load_config("smoke"), tmp_path / "results", shipped=tmp_path / "shipped")
+    episodes = tmp_path / "results" / "smoke" / "episodes"
+    episodes.mkdir(parents=True)
+    out = episodes / "random_none.csv"
+    out.write_text("method\n")
+    record = agent_record("random", "none", store)
+    # an older record that also kept the planner, which the random floor does not read
+    older = {**record, "config": {**record["config"], "planner": {"num_paths": 3}}}
+    record_path(out).write_text(json.dumps({"random/none": {"record": older}}))
+    assert episode_status(store, episodes) == {"random_none.csv": "current"}
+    # a field the method reads now, which the older record lacks, is unknown: stale
+    lacking = {**record, "config": {k: v for k, v in record["config"].items() if k != "env"}}
+    record_path(out).write_text(json.dumps({"random/none": {"record": lacking}}))
+    assert episode_status(store, episodes) == {"random_none.csv": "stale: config changed"}
+
+
+def test_bc_records_the_episode_memory_it_reads_and_nothing_else_of_the_planner(tmp_path, monkeypatch):
+    monkeypatch.setattr(CheckpointStore, "fingerprint", lambda self, stage: stage)  # no trained model needed
+    monkeypatch.setattr(CheckpointStore, "weights_digest", lambda self, stage: stage)
+    records = {avoid: agent_record("bc", "none", CheckpointStore(
+        load_config("smoke", planner__avoid_refused=avoid, planner__sigma=2.0), tmp_path, shipped=tmp_path))
+        for avoid in (True, False)}
+    assert records[True]["config"]["planner"] == {"avoid_refused": True}
+    assert records[False]["config"]["planner"] == {"avoid_refused": False}
+
+
 def test_a_corrupt_run_record_is_named_in_the_status(tmp_path):
     store = CheckpointStore(load_config("smoke"), tmp_path / "results", shipped=tmp_path / "shipped")
     episodes = tmp_path / "results" / "smoke" / "episodes"

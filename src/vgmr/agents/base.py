@@ -1,4 +1,5 @@
-"""The agent interface every method shares, and the uniformly random floor."""
+"""The agent interface every method shares, the episode memory the VLM agents share, and the
+uniformly random floor."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from vgmr.env import all_actions
+from vgmr.planner.observed import ObservedTransitions
 
 
 class Agent(Protocol):
@@ -19,6 +21,28 @@ class Agent(Protocol):
     """
 
     def act(self, obs: dict[str, Any], history: list[str]) -> tuple[str, dict[str, Any]]: ...
+
+
+class RemembersEpisode:
+    """An agent that may read the episode memory: `act` tells `observed` what the camera showed
+    after the last action, asks `_act` for the next one and remembers it.
+
+    The memory is this project's addition to the paper's planner, and every VLM method reads it
+    the same way (`planner.avoid_refused`: an action after which the image stayed as it was is not
+    chosen again at that image; `planner.replay_observed`: an imagined future replays the
+    transitions the episode has shown). With both off, `observed` is kept but never read.
+    """
+
+    observed: ObservedTransitions
+
+    def act(self, obs: dict[str, Any], history: list[str]) -> tuple[str, dict[str, Any]]:
+        self.observed.observe(obs["image"], history)
+        action, info = self._act(obs, history)
+        self.observed.chose(obs["image"], action)
+        return action, info
+
+    def _act(self, obs: dict[str, Any], history: list[str]) -> tuple[str, dict[str, Any]]:
+        raise NotImplementedError
 
 
 class RandomAgent:

@@ -41,8 +41,8 @@ class MethodSpec:
     """whether it imagines futures with a dynamics model (sim or diffusion)"""
     planner: dict[str, Any] = field(default_factory=dict)
     """overrides of the planner configuration (ours' ablations)"""
-    reads_planner: bool = False
-    """whether the planner section shapes its episodes (it goes into the run record)"""
+    planner_fields: tuple[str, ...] | None = ()
+    """the planner fields that shape its episodes, which go into the run record (None: every one)"""
 
     def planner_config(self, base: PlannerConfig) -> PlannerConfig:
         return dataclasses.replace(base, **self.planner)
@@ -71,7 +71,8 @@ def _zero_shot(spec: MethodSpec, store: CheckpointStore, dynamics: Dynamics | No
 
 
 def _proposal(spec: MethodSpec, store: CheckpointStore, dynamics: Dynamics | None, seed: int) -> Agent:
-    return BCAgent(store.load_policy(spec.policy))
+    return BCAgent(store.load_policy(spec.policy), avoid_refused=store.config.planner.avoid_refused,
+                   width=store.config.vlm.num_candidates)
 
 
 def _mcts(spec: MethodSpec, store: CheckpointStore, dynamics: Dynamics | None, seed: int) -> Agent:
@@ -81,7 +82,9 @@ def _mcts(spec: MethodSpec, store: CheckpointStore, dynamics: Dynamics | None, s
 
 
 def _reflectvlm(spec: MethodSpec, store: CheckpointStore, dynamics: Dynamics | None, seed: int) -> Agent:
-    return ReflectVLMAgent(store.load_policy(spec.policy), dynamics, store.config.planner.horizon)
+    planner = store.config.planner
+    return ReflectVLMAgent(store.load_policy(spec.policy), dynamics, planner.horizon, planner.avoid_refused,
+                           planner.replay_observed, width=store.config.vlm.num_candidates)
 
 
 def _value_guided(spec: MethodSpec, store: CheckpointStore, dynamics: Dynamics | None, seed: int) -> Agent:
@@ -93,17 +96,18 @@ def _value_guided(spec: MethodSpec, store: CheckpointStore, dynamics: Dynamics |
 
 def _ours(name: str, summary: str, **planner: Any) -> MethodSpec:
     return MethodSpec(name, summary, _value_guided, policy="posttrain", imagines=True, planner=planner,
-                      reads_planner=True)
+                      planner_fields=None)
 
 
 METHODS: dict[str, MethodSpec] = {spec.name: spec for spec in (
     MethodSpec("random", "uniformly random well-formed actions (the floor)", _random),
     MethodSpec("zero_shot", "a chat model over an OpenAI-compatible endpoint", _zero_shot),
     MethodSpec("mcts", "VLM-prior MCTS, value from the simulator's expert distance", _mcts, policy="pretrain",
-               reads_planner=True),
-    MethodSpec("bc", "the pre-trained policy's top proposal, no reflection", _proposal, policy="pretrain"),
+               planner_fields=("mcts_simulations", "mcts_exploration")),
+    MethodSpec("bc", "the pre-trained policy's top proposal, no reflection", _proposal, policy="pretrain",
+               planner_fields=("avoid_refused",)),
     MethodSpec("reflectvlm", "one greedy imagined future image in the reflect prompt", _reflectvlm,
-               policy="reflectvlm", imagines=True, reads_planner=True),
+               policy="reflectvlm", imagines=True, planner_fields=("horizon", "avoid_refused", "replay_observed")),
     _ours("ours", "trigger, K imagined paths, critic Δd, aggregated decoding"),
     _ours("ours_oracle", "ours with the simulator's true Δd", value="oracle"),
     _ours("ours_single_path", "ours with K = 1", num_paths=1),
@@ -114,7 +118,7 @@ METHODS: dict[str, MethodSpec] = {spec.name: spec for spec in (
     _ours("ours_oracle_always_reflect", "true Δd and the trigger off: the framework's ceiling", value="oracle",
           use_trigger=False),
     MethodSpec("ours_proposal_only", "the post-trained policy's top proposal alone (Fig. 2b)", _proposal,
-               policy="posttrain"),
+               policy="posttrain", planner_fields=("avoid_refused",)),
 )}
 
 
@@ -155,10 +159,12 @@ def agent_record(method: str, dynamics: str, store: CheckpointStore, seed: int =
     which tell damaged or replaced weights apart. Episodes with equal records are comparable."""
     spec = method_spec(method, dynamics)
     config = store.config.to_dict()
-    config["planner"] = dataclasses.asdict(spec.planner_config(store.config.planner))
+    planner = dataclasses.asdict(spec.planner_config(store.config.planner))
+    fields = planner if spec.planner_fields is None else spec.planner_fields
+    config["planner"] = {name: planner[name] for name in fields}
     stages = spec.stages(store.config.planner, dynamics, store.config.dynamics.gate_refusals)
     sections = {"env", *(MODEL_SECTIONS[stage] for stage in stages)}
-    if spec.reads_planner:
+    if fields:
         sections.add("planner")
     if method == "zero_shot":
         sections.add("zero_shot")

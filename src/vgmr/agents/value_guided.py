@@ -19,13 +19,14 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
+from vgmr.agents.base import RemembersEpisode
 from vgmr.agents.timing import timed
 from vgmr.config import PlannerConfig
 from vgmr.env import ActionParseError, Expert, all_actions, parse_action
 from vgmr.models import Context, Critic, Proposal, Trigger, VLMPolicy
 from vgmr.models.dynamics import Dynamics, SimDynamics
 from vgmr.planner.decoding import aggregate, decode_aggregated, decode_aggregated_unbatched
-from vgmr.planner.observed import ObservedTransitions, Replaying
+from vgmr.planner.observed import ObservedTransitions, Replaying, without_refused
 from vgmr.planner.search import ImaginedPath, imagine_paths
 
 
@@ -58,7 +59,7 @@ class Reflection(NamedTuple):
     contexts: list[Context]
 
 
-class ValueGuidedAgent:
+class ValueGuidedAgent(RemembersEpisode):
     """`act(obs, history) -> (action, info)`; info records every stage and its wall time."""
 
     def __init__(self, policy: VLMPolicy, dynamics: Dynamics, config: PlannerConfig,
@@ -71,12 +72,6 @@ class ValueGuidedAgent:
         self.critic, self.trigger = critic, trigger
         self.needs_state = config.value == "oracle" or isinstance(dynamics, SimDynamics)
         self.observed = ObservedTransitions()
-
-    def act(self, obs: dict[str, Any], history: list[str]) -> tuple[str, dict[str, Any]]:
-        self.observed.observe(obs["image"], history)
-        action, info = self._act(obs, history)
-        self.observed.chose(obs["image"], action)
-        return action, info
 
     def _act(self, obs: dict[str, Any], history: list[str]) -> tuple[str, dict[str, Any]]:
         seconds: dict[str, float] = {}
@@ -115,7 +110,7 @@ class ValueGuidedAgent:
         width = max(self.config.num_paths, self.config.beam_width)
         refused = self.observed.refused(obs["image"]) if self.config.avoid_refused else set()
         proposal = self.policy.propose([context], width=width)[0]
-        kept = _without(proposal, refused) if refused else proposal
+        kept = without_refused(proposal, refused) if refused else proposal
         return proposal.actions[0], kept, refused, proposal.log_probs
 
     def _reflect(self, obs: dict[str, Any], context: Context, proposal: Proposal, refused: set[str],
@@ -235,8 +230,3 @@ class ValueGuidedAgent:
         info["final"] = action
         return action, info
 
-
-def _without(proposal: Proposal, refused: set[str]) -> Proposal:
-    """The proposal's candidates other than the refused actions (all of them if none is left)."""
-    kept = [(a, lp) for a, lp in zip(proposal.actions, proposal.log_probs) if a not in refused]
-    return Proposal([a for a, _ in kept], [lp for _, lp in kept]) if kept else proposal

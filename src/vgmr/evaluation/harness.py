@@ -137,7 +137,7 @@ def checked_records(out: Path, method: str, dynamics: str, record: dict[str, Any
     path, key = record_path(out), f"{method}/{dynamics}"
     records = run_records(out)
     if key in records:
-        changed = _differences(records[key]["record"], record)
+        changed = record_changes(records[key]["record"], record)
         if changed:
             raise ValueError(f"{out}: its {key} episodes were run with another configuration ({'; '.join(changed)}); "
                              f"move {out} aside or pass another output file")
@@ -148,11 +148,13 @@ def checked_records(out: Path, method: str, dynamics: str, record: dict[str, Any
     return {**records, key: {"record": record, **stamp()}}
 
 
-def _differences(old: Any, new: Any, prefix: str = "") -> list[str]:
-    """'field: old -> new' for every leaf where two nested dicts differ."""
-    if isinstance(old, dict) and isinstance(new, dict):
-        return [line for name in sorted(set(old) | set(new))
-                for line in _differences(old.get(name), new.get(name), f"{prefix}{name}.")]
+def record_changes(old: Any, new: Any, prefix: str = "") -> list[str]:
+    """'field: old -> new' for every leaf of the `new` run record that `old` holds otherwise. Fields
+    only `old` holds are left out: the method no longer reads them (they left its record, or the
+    configuration), so they cannot set its episodes apart."""
+    if isinstance(new, dict):
+        old = old if isinstance(old, dict) else {}
+        return [line for name in sorted(new) for line in record_changes(old.get(name), new[name], f"{prefix}{name}.")]
     return [] if old == new else [f"{prefix.rstrip('.')}: {old!r} -> {new!r}"]
 
 

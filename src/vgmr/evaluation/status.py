@@ -17,7 +17,7 @@ from typing import Any
 from vgmr.agents.catalogue import METHODS, agent_record
 from vgmr.config import Config
 from vgmr.errors import InputError
-from vgmr.evaluation.harness import run_records
+from vgmr.evaluation.harness import record_changes, run_records
 from vgmr.models.store import CheckpointStore
 
 # What each trained stage's fingerprint reads: config sections or fields (model sections by
@@ -102,7 +102,8 @@ def episode_status(store: CheckpointStore, episodes: Path) -> dict[str, str]:
             status[csv.name] = f"stale: no usable run record ({error})"
             continue
         # a record older than weight digests has none: it matches only a method that loads no model
-        changed = [key for key in ("config", "models", "weights", "seed") if kept.get(key, {}) != now.get(key, {})]
+        changed = [key for key in ("config", "models", "weights", "seed")
+                   if record_changes(kept.get(key), now.get(key))]
         status[csv.name] = f"stale: {', '.join(changed)} changed" if changed else "current"
     return status
 

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from vgmr.models import Proposal
 from vgmr.models.dynamics import Dynamics
 
 
@@ -77,3 +78,9 @@ class Replaying:
             if after is not None:
                 out[i] = after
         return out
+
+
+def without_refused(proposal: Proposal, refused: set[str]) -> Proposal:
+    """The proposal's candidates other than the refused actions (all of them if none is left)."""
+    kept = [(a, lp) for a, lp in zip(proposal.actions, proposal.log_probs) if a not in refused]
+    return Proposal([a for a, _ in kept], [lp for _, lp in kept]) if kept else proposal
