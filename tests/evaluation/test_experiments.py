@@ -69,6 +69,21 @@ def test_without_run_missing_nothing_is_evaluated_and_finished_episodes_are_plot
     assert experiments.load_episodes(pipeline, "random", "none", [0, 1], 1)["task_seed"].tolist() == [0]
 
 
+def test_episodes_of_another_config_are_never_plotted_as_current_and_only_plotted_with_a_warning(tmp_path, capsys):
+    run = [("random", "none")]
+    experiments.run_methods(Pipeline(load_config("smoke", env__max_steps=2), tmp_path), run, [0, 1], 1)
+    longer = Pipeline(load_config("smoke", env__max_steps=3), tmp_path)
+    out = experiments.episodes_path(longer, "random", "none")
+    with pytest.raises(ValueError, match=rf"{out}: .*env.max_steps: 2 -> 3"):
+        experiments.run_methods(longer, run, [0, 1], 1)  # no episode missing, yet not those of this config
+
+    capsys.readouterr()
+    shown = experiments.run_methods(longer, run, [0, 1], 1, run_missing=False)
+    assert shown["n_episodes"].tolist() == [2]
+    assert capsys.readouterr().err == (f"warning: {out} is stale: config changed; its episodes are plotted as "
+                                       "they are\n")
+
+
 def test_the_summary_file_lists_methods_in_the_papers_order(tmp_path):
     pipeline = Pipeline(load_config("smoke", env__max_steps=1), tmp_path)
     experiments.run_methods(pipeline, [("random", "none")], [0], 1)

@@ -133,23 +133,33 @@ def test_a_file_never_mixes_episodes_of_two_configurations(tmp_path):
     with pytest.raises(ValueError, match=r"\(config.trigger.threshold: 0.5 -> 0.4\); move .*episodes.csv aside"):
         run([0, 1, 2], make_record=lambda: {"config": {"trigger": {"threshold": 0.4}}})
     assert out.read_text() == written  # nothing run, nothing lost
-    run([0, 1], make_record=lambda: {"config": {}})  # nothing left to run: nothing to mix
+    run([0, 1], make_record=lambda: {"config": {}})  # a record without the fields it ran with differs in none
 
     record_path(out).unlink()
     with pytest.raises(ValueError, match="no record"):
         run([0, 1, 2], make_record=lambda: threshold)
 
 
-def test_a_corrupt_record_of_a_finished_file_is_named_by_a_warning(tmp_path, capsys):
+def test_a_finished_file_of_other_models_stops_the_evaluation_naming_the_file_and_the_fields(tmp_path):
     out = tmp_path / "episodes.csv"
-    run = partial(evaluate, partial(RandomAgent, seed=1), "random", "none", [0], 1, out, ENV,
+    run = partial(evaluate, partial(RandomAgent, seed=1), "random", "none", [0], 1, out, ENV)
+    run(make_record=lambda: {"weights": {"pretrain": "old"}})
+    written = out.read_bytes()
+    with pytest.raises(ValueError, match=rf"{out}: .*\(weights.pretrain: 'old' -> 'new'\); move {out} aside"):
+        run(make_record=lambda: {"weights": {"pretrain": "new"}})  # nothing left to run, yet another record
+    assert out.read_bytes() == written
+    run()  # without a record, nothing is checked
+
+
+def test_a_corrupt_record_of_a_finished_file_stops_the_evaluation_naming_it(tmp_path):
+    out = tmp_path / "episodes.csv"
+    run = partial(evaluate, partial(RandomAgent, seed=1), "random", "none", n_configs=1, out=out, env_config=ENV,
                   make_record=lambda: {"config": {}})
-    run()
+    run([0])
     record_path(out).write_text("{oops")
-    run()  # nothing left to run, so nothing else reads the record
-    assert f"warning: {record_path(out)} is not valid JSON" in capsys.readouterr().err
-    with pytest.raises(ValueError, match="episodes.run.json is not valid JSON"):
-        evaluate(partial(RandomAgent, seed=1), "random", "none", [0, 1], 1, out, ENV, make_record=lambda: {})
+    for seeds in ([0], [0, 1]):  # nothing left to run, or one episode more
+        with pytest.raises(ValueError, match="episodes.run.json is not valid JSON"):
+            run(seeds)
 
 
 def test_an_agent_that_cannot_be_built_leaves_no_record(tmp_path):

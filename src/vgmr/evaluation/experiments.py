@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import sys
 from collections.abc import Sequence
 from functools import partial
 from pathlib import Path
@@ -21,6 +22,7 @@ from vgmr.agents.catalogue import DYNAMICS, METHODS, agent_record, build_agent
 from vgmr.errors import InputError, read_json, writing
 from vgmr.evaluation.episode_files import COLUMNS, has_no_episodes, whole_rows
 from vgmr.evaluation.harness import evaluate, run_records
+from vgmr.evaluation.status import file_status
 from vgmr.evaluation.summary import SUMMARY_COLUMNS, PaperNumbers, markdown_table, summarize
 from vgmr.provenance import stamp, write_record_if_changed
 from vgmr.seeds import load_seeds
@@ -82,7 +84,8 @@ def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequ
     Methods that do not imagine take dynamics "none". An unavailable method (the
     zero-shot endpoint unset) is reported and skipped when `skip_unavailable`.
     `run_missing=False` evaluates nothing: it summarises the episodes already run
-    (`make figures`), and a method with none is reported and left out. `processes`
+    (`make figures`), with a warning for each file whose run record is not the one its method
+    would run with now, and a method with none is reported and left out. `processes`
     splits each method's episodes over that many single-threaded CPU processes.
     The summary returned covers exactly the episodes asked for, so that a figure on
     fewer tasks compares like with like; `summary.csv` covers every episode each
@@ -99,6 +102,7 @@ def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequ
         out = episodes_path(pipeline, method, dynamics)
         if not run_missing:
             if out.exists():
+                _warn_if_stale(pipeline, out)
                 paths.append(out)
             else:
                 print(f"skipped {method}/{dynamics}: no episodes in {out} yet")
@@ -119,6 +123,14 @@ def run_methods(pipeline: Pipeline, runs: Sequence[tuple[str, str]], seeds: Sequ
     episodes = _read_episodes(paths)
     record_summary(pipeline, episodes)
     return summarize(asked_episodes(episodes, seeds, n_configs))
+
+
+def _warn_if_stale(pipeline: Pipeline, out: Path) -> None:
+    """Say on stderr that the episodes of `out` are plotted although they were run with other models or
+    config than the ones loaded now (`status.file_status`)."""
+    status = file_status(pipeline.store, out)
+    if status != "current":
+        print(f"warning: {out} is {status}; its episodes are plotted as they are", file=sys.stderr, flush=True)
 
 
 def _read_episodes(paths: Sequence[Path]) -> pd.DataFrame:

@@ -14,7 +14,8 @@ are skipped on restart, and each (seed, configuration) is run once: a seed liste
 Beside it, `<out>.run.json` keeps per method × dynamics the record of what its episodes
 depend on (config sections, checkpoint fingerprints: `agents.catalogue.agent_record`) with
 the git revision; a run that would append episodes of a different record stops instead,
-so that one file never mixes two configurations.
+so that one file never mixes two configurations, and so does one with no episode left to
+run, so that a file's episodes are never taken for those of other models.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from vgmr.agents.base import Agent
 from vgmr.config import EnvConfig
 from vgmr.env import ActionParseError, AssemblyEnv, Expert, State, Task, generate_task, parse_action
 from vgmr.env.rules import transition
-from vgmr.errors import InputError, read_json
+from vgmr.errors import read_json
 from vgmr.evaluation.episode_files import appending, episode_keys, merge_parts, part_path
 from vgmr.models.common import seeded
 from vgmr.progress import tqdm
@@ -120,15 +121,6 @@ def run_records(out: Path) -> dict[str, Any]:
     return read_json(path, remedy) if path.exists() else {}
 
 
-def warn_unreadable_records(out: Path) -> None:
-    """Say on stderr, naming it, that `out`'s run records cannot be read: an evaluation with no
-    episode left to run reads them for nothing else, and would otherwise pass over them in silence."""
-    try:
-        run_records(out)
-    except InputError as error:
-        print(f"warning: {error}", file=sys.stderr, flush=True)
-
-
 def checked_records(out: Path, method: str, dynamics: str, record: dict[str, Any],
                     has_episodes: bool) -> dict[str, Any] | None:
     """`out`'s run records with `record` added for its `method` × `dynamics` episodes
@@ -139,7 +131,7 @@ def checked_records(out: Path, method: str, dynamics: str, record: dict[str, Any
     if key in records:
         changed = record_changes(records[key]["record"], record)
         if changed:
-            raise ValueError(f"{out}: its {key} episodes were run with another configuration ({'; '.join(changed)}); "
+            raise ValueError(f"{out}: its {key} episodes were run with other models or config ({'; '.join(changed)}); "
                              f"move {out} aside or pass another output file")
         return None
     if has_episodes:
@@ -173,9 +165,10 @@ def evaluate(
     """Run `method` on every (seed, config) not yet in `out`, appending a row per episode.
 
     `make_record()` (what the episodes depend on) is checked against `out`'s before the
-    agent is built (`checked_records`) and kept once it is; None checks nothing. It is
-    called, like `make_agent`, only when an episode is left to run; with none left,
-    nothing is written (a read-only results folder that is up to date is fine).
+    agent is built (`checked_records`) and kept once it is; None checks nothing. With no
+    episode left to run it is still checked, so that episodes of other models or another
+    config are never taken for those of the models loaded now, and nothing is written (a
+    read-only results folder that is up to date is fine).
 
     `shard = (index, count)` with count > 1 keeps every count-th episode not in `out` and
     appends it to `part_path(out, index)`, so that processes of an `accelerate launch`
@@ -201,8 +194,8 @@ def evaluate(
     episodes = [(s, c) for s in task_seeds for c in range(n_configs)][index::count]
     todo = [e for e in episodes if e not in done]
     if not todo:
-        if index == 0:  # one warning for a split evaluation, whose every share finds nothing to do
-            warn_unreadable_records(out)
+        if make_record is not None:
+            checked_records(out, method, dynamics, make_record(), has_episodes=bool(in_out))
         return target
     records = None if make_record is None else checked_records(out, method, dynamics, make_record(),
                                                                  has_episodes=bool(in_out))

@@ -86,26 +86,25 @@ def stage_status(store: CheckpointStore) -> dict[str, str]:
 
 def episode_status(store: CheckpointStore, episodes: Path) -> dict[str, str]:
     """{episode file name: "current" | "stale: <why>"} for every `<method>_<dynamics>.csv` in `episodes`."""
-    status = {}
-    for csv in sorted(episodes.glob("*.csv")):
-        method, _, dynamics = csv.stem.rpartition("_")
-        if method not in METHODS:
-            status[csv.name] = f"stale: {method!r} is no method of the catalogue"
-            continue
-        try:
-            kept = run_records(csv)[f"{method}/{dynamics}"]["record"]
-            now = agent_record(method, dynamics, store, seed=store.config.seed)
-        except FileNotFoundError:
-            status[csv.name] = "stale: a model it runs is missing (see above)"
-            continue
-        except (InputError, KeyError, ValueError) as error:
-            status[csv.name] = f"stale: no usable run record ({error})"
-            continue
-        # a record older than weight digests has none: it matches only a method that loads no model
-        changed = [key for key in ("config", "models", "weights", "seed")
-                   if record_changes(kept.get(key), now.get(key))]
-        status[csv.name] = f"stale: {', '.join(changed)} changed" if changed else "current"
-    return status
+    return {csv.name: file_status(store, csv) for csv in sorted(episodes.glob("*.csv"))}
+
+
+def file_status(store: CheckpointStore, csv: Path) -> str:
+    """"current" when the episode file `csv`'s run record is the one its method would run with now, else
+    "stale: <why>"."""
+    method, _, dynamics = csv.stem.rpartition("_")
+    if method not in METHODS:
+        return f"stale: {method!r} is no method of the catalogue"
+    try:
+        kept = run_records(csv)[f"{method}/{dynamics}"]["record"]
+        now = agent_record(method, dynamics, store, seed=store.config.seed)
+    except FileNotFoundError:
+        return "stale: a model it runs is missing (see above)"
+    except (InputError, KeyError, ValueError) as error:
+        return f"stale: no usable run record ({error})"
+    # a record older than weight digests has none: it matches only a method that loads no model
+    changed = [key for key in ("config", "models", "weights", "seed") if record_changes(kept.get(key), now.get(key))]
+    return f"stale: {', '.join(changed)} changed" if changed else "current"
 
 
 def report(store: CheckpointStore, episodes: Path) -> tuple[str, bool]:
