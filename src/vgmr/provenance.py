@@ -91,3 +91,8 @@ def run_info(config: Any, **extra: Any) -> dict[str, Any]:
 def stamp() -> dict[str, str]:
     """The git revision and the time, for a record that carries its own configuration."""
     return {"git_revision": git_revision(), "written_at": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+
+
+def file_name_time(written_at: str) -> str:
+    """A stamp's time as a file name, without ':' or '+': 2026-01-01T00:00:00+00:00 -> 2026-01-01T000000Z."""
+    return written_at.replace(":", "").replace("+0000", "Z")

@@ -13,14 +13,6 @@ from vgmr.training.pipeline import STAGES, Pipeline
 from vgmr.training.policy import seeded_share
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    pipeline = Pipeline(load_config("smoke"), results=tmp_path_factory.mktemp("results"))
-    for stage in STAGES:
-        pipeline.run(stage)
-    return pipeline
-
-
 def test_every_stage_leaves_its_output_with_config_and_revision(trained):
     for name in ("vision", "pretrain", "posttrain", "reflectvlm", "critic", "trigger", "dynamics"):
         done = json.loads((trained.checkpoint(name) / "done.json").read_text())
