@@ -114,12 +114,12 @@ class TriggerConfig:
     positive_weight: float = 1.0
     """w*alpha_3 of eq. 6: weight of the positive (proposal = expert) term of the BCE; < 1 down-weights the
     majority class"""
-    threshold: float = 0.5
+    threshold: float = 0.3
     """confidence at or above which the planner exits early with the proposal. The rule that chooses it
     (`vgmr.evaluation.threshold.choose_threshold`, from episode files of ours at several thresholds on
     seeds/tuning.txt): the lowest reflect rate whose success is within 3 points of ours_always_reflect's on the
-    same tasks. `default`'s 0.5 predates that rule: it was the most successful threshold within 0.6x ReflectVLM's
-    time per step on the tuning tasks, for the trigger of 2026-12-16 (results/default/tuning/)"""
+    same tasks. `default`'s 0.3: of 0.3, 0.5 and 0.65 with the paper's planner on 30 tuning tasks (7, 7 and 6 of
+    30 solved, reflecting on every step 7), the lowest reflect rate, 0.32 (results/paper_planner/default/tuning/)"""
 
     INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = ("threshold",)
 
