@@ -2,6 +2,8 @@
 # Each builds .venv from environment.lock first (pip takes the CPU torch on this disk).
 SHELL := /bin/bash
 SCALE ?= default
+# The run folder of `make reproduce`, results/SCALE/runs/RUN/ (empty: today's UTC date, so a rerun the same day resumes)
+RUN ?=
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -31,13 +33,15 @@ test: $(STAMP)
 	-$(BIN)/vgmr status --scale default
 
 # `make reproduce` at smoke: a tiny trained pipeline, then every notebook with tiny evaluations,
-# under results/smoke/ (figures too), so that CI runs the very path `make reproduce` takes.
+# in the run folder of today under results/smoke/runs/ (figures too), so that CI runs the very
+# path `make reproduce` takes.
 smoke: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/vgmr reproduce --scale smoke
 
-# Every figure of SCALE from the trained (else the shipped) models: evaluates only the episodes missing.
+# Every figure of SCALE from the committed episodes (results/SCALE/episodes/), into figures/: evaluates
+# nothing, and warns of each file whose run record names other models or config than those loaded now.
 figures: $(STAMP)
-	$(BIN)/vgmr figures --scale $(SCALE)
+	$(BIN)/vgmr figures --scale $(SCALE) --no-eval
 
 bench: $(STAMP)
 	$(BIN)/vgmr bench
@@ -52,6 +56,8 @@ play: $(STAMP)
 clean-venv:
 	rm -rf $(VENV)
 
-# Data, training, evaluation and every figure of SCALE, each stage skipped when up to date (resumable).
+# Data, training, evaluation and every figure of SCALE in the run folder results/SCALE/runs/RUN/SCALE/,
+# each step skipped when up to date (resumable): the run evaluates the models it trains, sets its stale
+# episode files aside, and ends with each episode file beside the committed one.
 reproduce: $(STAMP)
-	$(BIN)/vgmr reproduce --scale $(SCALE)
+	$(BIN)/vgmr reproduce --scale $(SCALE) $(if $(RUN),--run $(RUN))

@@ -152,10 +152,16 @@ def train(args: argparse.Namespace) -> int:
 
 
 def reproduce(args: argparse.Namespace) -> int:
-    """Data, training, evaluation and every figure of --scale, each step skipped when up to date."""
+    """Data, training, evaluation and every figure of --scale in the run folder --run, each step skipped when
+    up to date."""
     from vgmr.reproduce import reproduce as run_everything
+    from vgmr.reproduce import run_folder
 
-    run_everything(args.scale, args.results)
+    try:
+        run_folder(args.results, args.scale, args.run_name)  # a bad name stops before any training
+    except ValueError as error:
+        raise SystemExit(f"vgmr reproduce: {error}") from None
+    run_everything(args.scale, args.results, args.run_name)
     return 0
 
 
@@ -354,9 +360,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="demos, vision, pretrain, rollouts, posttrain, reflectvlm, critic, trigger, dynamics or all")
     _common(p)
     p.set_defaults(run=train)
-    p = commands.add_parser("reproduce", help="data, training, evaluation and every figure (each step resumes)")
+    p = commands.add_parser("reproduce", help="data, training, evaluation and every figure in a run folder of "
+                            "their own, <results>/<scale>/runs/<run>/<scale>/ (each step resumes)")
     p.add_argument("--scale", default="default", help="configuration preset: smoke, default or paper")
-    p.add_argument("--results", default="results", help="results root (<results>/<scale>/...)")
+    p.add_argument("--results", default="results",
+                   help="results root: the run folder goes under <results>/<scale>/runs/, and the committed episodes "
+                        "it is compared with are <results>/<scale>/episodes/")
+    p.add_argument("--run", dest="run_name", default=None,
+                   help="the run folder's name (default: today's UTC date, so that a rerun the same day resumes)")
     p.set_defaults(run=reproduce)
     p = commands.add_parser("figures", help="every figure notebook: evaluate what is missing, then plot")
     p.add_argument("--scale", default="default", help="configuration preset: smoke, default or paper")

@@ -1,10 +1,11 @@
 """Execute the notebooks with papermill: `vgmr notebook NAME`, `vgmr figures` and `vgmr reproduce`.
 
-Executed copies go to `results/<scale>/notebooks/`; the committed notebooks stay clean.
-The figure notebooks evaluate the episodes they miss first (`make reproduce`), or with
-`--no-eval` plot only the episodes already run (`make figures`).
-At `smoke` the runs are tiny (two eval tasks, short episodes) and the figures go under
-`results/smoke/figures/`, so that a smoke run never overwrites the real figures.
+Executed copies go to `<results>/<scale>/notebooks/`; the committed notebooks stay clean.
+The figure notebooks evaluate the episodes they miss first (`make reproduce`, whose run folder
+is their results root and holds their figures), or with `--no-eval` plot only the episodes
+already run (`make figures`). At `smoke` the runs are tiny (two eval tasks, short episodes)
+and the figures go under `<results>/smoke/figures/`, so that a smoke run never overwrites the
+real figures.
 """
 
 from __future__ import annotations
@@ -118,6 +119,12 @@ def notebook_config(scale: str, **overrides: Any) -> Config:
     """The configuration of `scale` with a notebook's `section__field` parameters applied; a
     parameter left None keeps the preset's value, so notebooks never copy config defaults."""
     return load_config(scale, **{key: value for key, value in overrides.items() if value is not None})
+
+
+def evaluation_config(scale: str) -> Config:
+    """The configuration that the figure notebooks evaluate with under `run`: every one passes its
+    `max_steps` as `env__max_steps`, which only smoke's sizes set."""
+    return notebook_config(scale, env__max_steps=SMOKE["max_steps"] if scale == "smoke" else None)
 
 
 def _parameter_names(path: Path) -> set[str]:

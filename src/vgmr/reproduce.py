@@ -1,12 +1,17 @@
-"""`vgmr reproduce`: data -> training -> evaluation -> figures, each stage skipped when up to date.
+"""`vgmr reproduce`: data -> training -> evaluation -> figures in a run folder, each step skipped when up to date.
 
-The training stages run first; then the notebooks run in order (the pipeline notebook
-records every model's validation metrics; each figure notebook evaluates its methods,
-resuming finished episodes, and plots). Executed notebooks go to
-`results/<scale>/notebooks/`, figures to `figures/`.
+A run folder, `results/<scale>/runs/<name>/` (by default today's UTC date, so that a rerun
+the same day resumes), is a results root of its own: the data, checkpoints, episodes,
+summary, executed notebooks and figures of the run all go under `<name>/<scale>/`, and the
+run evaluates only the models it trained. The training stages run first; then every episode
+file of the run that is stale is set aside (`evaluation.run_folder`); then the notebooks run
+in order (the pipeline notebook records every model's validation metrics; each figure
+notebook evaluates its methods, resuming finished episodes, and plots). At the end each
+episode file of the run is paired with the committed one of the same name
+(`results/<scale>/episodes/`), printed and kept in `committed_comparison.json`.
 
 Each step's wall time is printed and saved as soon as the step ends, in a file of its own
-for each call, `results/<scale>/reproduce/<start time>.json`: a call never rewrites an
+for each call, `<run>/<scale>/reproduce/<start time>.json`: a call never rewrites an
 earlier call's (or a committed) record, a run that is interrupted and resumed keeps the times
 of every call, and `total_seconds` adds them up per step.
 """
@@ -15,12 +20,15 @@ from __future__ import annotations
 
 import time
 from contextlib import contextmanager
+from datetime import datetime, timezone
 from pathlib import Path
 
 from vgmr import notebooks
 from vgmr.config import load_config
 from vgmr.errors import read_json
-from vgmr.provenance import stamp, write_json_atomic
+from vgmr.evaluation.run_folder import compare_with_committed, set_aside_stale
+from vgmr.models.store import CheckpointStore
+from vgmr.provenance import file_name_time, stamp, write_json_atomic, write_record_if_changed
 from vgmr.training.pipeline import Pipeline
 
 
@@ -31,8 +39,7 @@ class StepTimes:
         self.scale = scale
         started = stamp()
         self.call = {"git_revision": started["git_revision"], "started_at": started["written_at"], "seconds": {}}
-        # 2026-01-01T00:00:00+00:00 -> 2026-01-01T000000Z: a file name without ':' or '+'
-        self.path = Path(folder) / f"{started['written_at'].replace(':', '').replace('+0000', 'Z')}.json"
+        self.path = Path(folder) / f"{file_name_time(started['written_at'])}.json"
 
     @contextmanager
     def measure(self, step: str):
@@ -54,12 +61,33 @@ def total_seconds(folder: Path) -> dict[str, float]:
     return totals
 
 
-def reproduce(scale: str, results: str = "results") -> None:
-    """Every training stage of `scale`, then the pipeline notebook and every figure notebook."""
-    pipeline = Pipeline(load_config(scale), results)
+def run_folder(results: str | Path, scale: str, run: str | None = None) -> Path:
+    """`<results>/<scale>/runs/<run>/`, the results root of one reproduction (`run` None: today's UTC date)."""
+    run = datetime.now(timezone.utc).date().isoformat() if run is None else run
+    if not run or run in (".", "..") or "/" in run:
+        raise ValueError(f"run name {run!r}; allowed: a folder name, without '/'")
+    return Path(results) / scale / "runs" / run
+
+
+def reproduce(scale: str, results: str = "results", run: str | None = None) -> Path:
+    """Every training stage of `scale` in the run folder, its stale episode files set aside, the pipeline
+    notebook and every figure notebook, then each episode file beside the committed one; the
+    run's `<scale>/` folder."""
+    root = run_folder(results, scale, run)
+    pipeline = Pipeline(load_config(scale), root)
     times = StepTimes(pipeline.root / "reproduce", scale)
     pipeline.run_all(measure=times.measure)
     pipeline.write_record()
+    # stale against the records the notebooks would write now, which at smoke hold its shorter episodes
+    set_aside_stale(CheckpointStore(notebooks.evaluation_config(scale), root), pipeline.root / "episodes")
     for name in (notebooks.PIPELINE, *notebooks.FIGURES):
         with times.measure(f"notebook {name}"):
-            notebooks.run([name], scale, results)
+            notebooks.run([name], scale, str(root), figures=str(pipeline.root / "figures"))
+    committed = Path(results) / scale / "episodes"
+    records, lines = compare_with_committed(pipeline.root / "episodes", committed)
+    print(f"[reproduce {scale}] the run's episodes beside the committed ones in {committed}:", flush=True)
+    for line in lines:
+        print(f"  {line}", flush=True)
+    write_record_if_changed(pipeline.root / "committed_comparison.json",
+                            {"committed": str(committed), "files": records, **stamp()})
+    return pipeline.root
