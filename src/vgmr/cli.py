@@ -317,6 +317,23 @@ def compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def threshold(args: argparse.Namespace) -> int:
+    """The trigger threshold the stated rule chooses from episode files of ours at several thresholds."""
+    from vgmr.evaluation.threshold import choose_threshold_from_files
+
+    for path in (*args.runs, args.always_reflect):
+        if not Path(path).is_file():
+            raise SystemExit(f"vgmr threshold: no episode file {path}")
+    try:
+        choice = choose_threshold_from_files(args.runs, args.always_reflect)
+    except ValueError as error:
+        raise SystemExit(f"vgmr threshold: {error}") from None
+    print(choice.table.to_string(index=False))
+    print(f"rule: {choice.rule}")
+    print(f"chosen threshold: {choice.threshold}")
+    return 0
+
+
 def distinct_labels(first: Path, second: Path) -> tuple[str, str]:
     """The two files' names without suffix, with as many parent folders as tell them apart
     (two runs of one method in different results folders share a file name)."""
@@ -425,6 +442,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("first", help="episode CSV")
     p.add_argument("second", help="episode CSV")
     p.set_defaults(run=compare)
+    p = commands.add_parser("threshold", help="the trigger threshold that the stated rule chooses: the lowest reflect "
+                            "rate within 3 points of reflecting on every step, on the same tasks")
+    p.add_argument("runs", nargs="+", help="episode CSVs of ours, one per trigger.threshold (read from its .run.json)")
+    p.add_argument("--always-reflect", required=True, help="episode CSV of ours_always_reflect on the same tasks")
+    p.set_defaults(run=threshold)
     return parser
 
 

@@ -64,3 +64,18 @@ def test_the_thresholds_come_from_the_run_records_beside_the_episode_files(tmp_p
         threshold_runs([always])
     with pytest.raises(ValueError, match="a second run at threshold 0.5"):
         threshold_runs([low, write_run(tmp_path / "again.csv", ALWAYS, threshold=0.5)])
+
+
+def test_vgmr_threshold_prints_the_table_and_the_chosen_threshold(tmp_path, capsys):
+    from vgmr.cli import main
+
+    low = write_run(tmp_path / "low.csv", episodes([1] * 57 + [0] * 43, 4), threshold=0.5)
+    high = write_run(tmp_path / "high.csv", episodes([1] * 61 + [0] * 39, 7), threshold=0.7)
+    always = write_run(tmp_path / "always.csv", ALWAYS, use_trigger=False)
+    assert main(["threshold", str(low), str(high), "--always-reflect", str(always)]) == 0
+    out = capsys.readouterr().out
+    assert out.strip().endswith("chosen threshold: 0.5") and "within 3 points" in out and "always" in out
+    with pytest.raises(SystemExit, match="vgmr threshold: no episode file .*missing.csv"):
+        main(["threshold", str(tmp_path / "missing.csv"), "--always-reflect", str(always)])
+    with pytest.raises(SystemExit, match="vgmr threshold: .*did not use the trigger"):
+        main(["threshold", str(always), "--always-reflect", str(always)])
