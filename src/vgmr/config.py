@@ -285,15 +285,15 @@ class PlannerConfig:
     action; False: the paper's planner, which a future imagined as a success can lead to repeat it"""
     replay_observed: bool = True
     """imagined paths replay the transitions the episode has shown (image, action -> the image the camera saw next)
-    and imagine only the others, and a proposal already tried at this image never exits early (the episode came
-    back to it); False: the paper's planner, which imagines every step"""
+    and imagine only the others; False: the paper's planner, which imagines every step"""
     use_trigger: bool = True
     """exit early with the proposal when the trigger's confidence reaches trigger.threshold"""
-    never_confident_when_refused_or_tried: bool = False
-    """a hand rule over the trigger: a proposal that this image refused earlier in the episode (with avoid_refused),
-    or that the episode already tried at this image (with replay_observed), never exits early, whatever the
-    trigger's confidence; False: the trigger alone decides, as in the paper's planner (the rule set the reflect
-    rate of the trigger of 2026-12-16, which scored AUROC 0.53; the trigger of 2026-12-18 scores 0.87)"""
+    never_confident_when_refused_or_tried: bool = True
+    """a hand rule over the trigger, part of the episode memory: a proposal that this image refused earlier in
+    the episode (with avoid_refused), or that the episode already tried at this image (with replay_observed),
+    never exits early, whatever the trigger's confidence. With the memory off, as in the paper's planner, it has
+    nothing to read and the trigger alone decides; False: the trigger alone decides with the memory too
+    (results/default/trigger_alone/)"""
     aggregation: str = "decode"
     """how the K reflect contexts become one action: decode (eqs. 3-4), best_of_n, majority"""
     value: str = "critic"

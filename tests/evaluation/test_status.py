@@ -92,11 +92,14 @@ def test_a_corrupt_run_record_is_named_in_the_status(tmp_path):
     assert status.startswith("stale: no usable run record") and f"{episodes / 'random_none.run.json'}" in status
 
 
-def test_the_hand_rule_over_the_trigger_is_no_part_of_a_run_without_the_trigger(tmp_path, monkeypatch):
+def test_the_hand_rule_is_no_part_of_a_run_without_the_trigger_or_without_the_memory(tmp_path, monkeypatch):
     monkeypatch.setattr(CheckpointStore, "fingerprint", lambda self, stage: stage)
     monkeypatch.setattr(CheckpointStore, "weights_digest", lambda self, stage: stage)
     store = CheckpointStore(load_config("smoke"), tmp_path, shipped=tmp_path)
     always = agent_record("ours_always_reflect", "sim", store)["config"]["planner"]
     ours = agent_record("ours", "sim", store)["config"]["planner"]
     assert "never_confident_when_refused_or_tried" not in always and not always["use_trigger"]
-    assert ours["never_confident_when_refused_or_tried"] is False
+    assert "never_confident_when_refused_or_tried" in ours
+    forgetful = CheckpointStore(load_config("smoke", planner__avoid_refused=False, planner__replay_observed=False),
+                                tmp_path, shipped=tmp_path)
+    assert "never_confident_when_refused_or_tried" not in agent_record("ours", "sim", forgetful)["config"]["planner"]

@@ -160,7 +160,8 @@ def agent_record(method: str, dynamics: str, store: CheckpointStore, seed: int =
     spec = method_spec(method, dynamics)
     config = store.config.to_dict()
     planner = dataclasses.asdict(spec.planner_config(store.config.planner))
-    if not planner["use_trigger"]:  # a rule over the trigger's decision shapes nothing without the trigger
+    # the hand rule overrules the trigger with what the memory found: without either it shapes nothing
+    if not planner["use_trigger"] or not (planner["avoid_refused"] or planner["replay_observed"]):
         del planner["never_confident_when_refused_or_tried"]
     fields = planner if spec.planner_fields is None else spec.planner_fields
     config["planner"] = {name: planner[name] for name in fields}
