@@ -8,7 +8,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from vgmr.env import all_actions
-from vgmr.planner.observed import ObservedTransitions
+from vgmr.models import Proposal
+from vgmr.planner.observed import ObservedTransitions, without_refused
 
 
 class Agent(Protocol):
@@ -43,6 +44,15 @@ class RemembersEpisode:
 
     def _act(self, obs: dict[str, Any], history: list[str]) -> tuple[str, dict[str, Any]]:
         raise NotImplementedError
+
+    def _propose_unrefused(self, policy: Any, context: Any, avoid_refused: bool,
+                           width: int) -> tuple[Proposal, Proposal, set[str]]:
+        """The policy's proposal, the same without the actions this image refused (`avoid_refused`), and
+        those actions. Only an image that refused something needs the `width` candidates; elsewhere the
+        top one is the answer."""
+        refused = self.observed.refused(context.image) if avoid_refused else set()
+        proposal = policy.propose([context], width=width if refused else 1)[0]
+        return proposal, without_refused(proposal, refused), refused
 
 
 class RandomAgent:

@@ -9,7 +9,7 @@ from typing import Any
 from vgmr.agents.base import RemembersEpisode
 from vgmr.config import VLMConfig
 from vgmr.models import Context, VLMPolicy
-from vgmr.planner.observed import ObservedTransitions, without_refused
+from vgmr.planner.observed import ObservedTransitions
 
 
 class BCAgent(RemembersEpisode):
@@ -28,10 +28,8 @@ class BCAgent(RemembersEpisode):
     def _act(self, obs: dict[str, Any], history: list[str]) -> tuple[str, dict[str, Any]]:
         start = time.perf_counter()
         context = Context(obs["goal_image"], obs["image"], list(history), list(obs["colors"]))
-        refused = self.observed.refused(obs["image"]) if self.avoid_refused else set()
-        # Only an image that refused something needs the wider proposal; elsewhere the top one is the answer.
-        proposal = self.policy.propose([context], width=self.width if refused else 1)[0]
-        action = without_refused(proposal, refused).actions[0]
+        proposal, kept, _ = self._propose_unrefused(self.policy, context, self.avoid_refused, self.width)
+        action = kept.actions[0]
         info = {"proposed": proposal.actions[0], "final": action, "reflected": False,
                 "log_prob": proposal.log_probs[0], "seconds": {"propose": time.perf_counter() - start}}
         if action != proposal.actions[0]:

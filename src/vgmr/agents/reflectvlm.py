@@ -19,7 +19,7 @@ from vgmr.agents.base import RemembersEpisode
 from vgmr.agents.timing import timed
 from vgmr.models import Context, VLMPolicy
 from vgmr.models.dynamics import Dynamics, SimDynamics
-from vgmr.planner.observed import ObservedTransitions, Replaying, without_refused
+from vgmr.planner.observed import ObservedTransitions, Replaying
 from vgmr.planner.search import imagine_paths
 
 
@@ -34,11 +34,8 @@ class ReflectVLMAgent(RemembersEpisode):
     def _act(self, obs: dict[str, Any], history: list[str]) -> tuple[str, dict[str, Any]]:
         seconds: dict[str, float] = {}
         context = Context(obs["goal_image"], obs["image"], list(history), list(obs["colors"]))
-        refused = self.observed.refused(obs["image"]) if self.avoid_refused else set()
         with timed(seconds, "propose"):
-            # Only an image that refused something needs the wider proposal; elsewhere the top one starts the plan.
-            proposal = self.policy.propose([context], width=self.width if refused else 1)[0]
-        kept = without_refused(proposal, refused)
+            proposal, kept, refused = self._propose_unrefused(self.policy, context, self.avoid_refused, self.width)
         task, state = (obs["task"], obs["state"]) if self.needs_state else (None, None)
         if self.needs_state:
             self.dynamics.bind(task)

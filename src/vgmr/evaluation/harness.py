@@ -193,12 +193,10 @@ def evaluate(
     done = in_out if target == out else in_out | finished_episodes(target, method, dynamics)
     episodes = [(s, c) for s in task_seeds for c in range(n_configs)][index::count]
     todo = [e for e in episodes if e not in done]
-    if not todo:
-        if make_record is not None:
-            checked_records(out, method, dynamics, make_record(), has_episodes=bool(in_out))
-        return target
     records = None if make_record is None else checked_records(out, method, dynamics, make_record(),
                                                                  has_episodes=bool(in_out))
+    if not todo:
+        return target
     agent = make_agent()
     if records is not None:  # only now, so that an agent that cannot be built (no endpoint) leaves no record
         write_json_atomic(record_path(out), records)
