@@ -21,7 +21,6 @@ from vgmr.env import parse_action
 from vgmr.env.rules import transition
 from vgmr.evaluation.imagination import policy_steps
 from vgmr.models import Context, ValidityModel
-from vgmr.models.dynamics import action_ids
 from vgmr.models.store import CheckpointStore
 from vgmr.provenance import run_info, write_json_atomic
 from vgmr.seeds import load_seeds
@@ -55,9 +54,9 @@ for seed in load_seeds(args.split)[:args.tasks]:
         obs, task, state = step.obs, step.obs["task"], step.obs["state"]
         actions = policy.propose([Context(obs["goal_image"], obs["image"], step.history, obs["colors"])],
                                  width=cfg.planner.num_paths)[0].actions
-        with torch.no_grad():
-            logits = validity(obs["image"][None], obs["goal_image"][None])[0]  # (A,)
-        scores += torch.sigmoid(logits[action_ids(actions, logits.device)]).tolist()
+        repeat = [0] * len(actions)
+        scores += validity.accept_probabilities(obs["image"][None][repeat], obs["goal_image"][None][repeat],
+                                                actions).tolist()
         errors = [transition(task, state, parse_action(action))[1] for action in actions]
         accepted += [error is None for error in errors]
         reasons += ["accepted" if error is None else reason(error) for error in errors]

@@ -137,6 +137,10 @@ class ValidityConfig:
     """channels of the four stages"""
     embedding_size: int = 16
     """channels of the stem convolution"""
+    conditioning: str = "palette"
+    """"palette": the two images in, one logit per action of the palette out, from pooled features; "action":
+    one logit for the action judged, which comes in as input planes (where each image shows the action's colour,
+    and its verb), so that one colour-blind rule serves every colour"""
     threshold: float = 0.8
     """probability of "accepted" below which an imagined future keeps the current image; at `default`, the threshold
     of the highest balanced accuracy on the planner's first actions at tuning tasks' closed-loop states
@@ -204,8 +208,10 @@ class DataConfig:
     on boards it never saw"""
     n_validity_tasks: int = 500
     """boards whose noisy expert episodes (validity_noise_rate) train the validity model, with each state's
-    held-piece variant (`vgmr.data.validity`): the first train seeds outside the tuning and held-out ones,
-    configurations 0 and 1"""
+    held-piece variant (`vgmr.data.validity`): the first train seeds outside the tuning and held-out ones"""
+    n_validity_configs: int = 2
+    """initial configurations per validity board, 0 .. n_validity_configs-1; the configurations of a board share
+    its goal image and its dependencies, which are what the model must learn to read"""
     validity_noise_rate: float = 0.5
     """per step of those episodes, probability of a non-expert action: they wander off the expert's path, into the
     states (a blocked piece in the hand, a successor in the way) where the env refuses what a policy proposes"""

@@ -5,7 +5,7 @@ import json
 from vgmr.agents.catalogue import agent_record
 from vgmr.config import load_config
 from vgmr.evaluation.harness import record_path
-from vgmr.evaluation.status import episode_status, report, stage_status
+from vgmr.evaluation.status import ADDED_FIELDS, episode_status, report, stage_status
 from vgmr.models.store import CheckpointStore
 
 
@@ -35,6 +35,19 @@ def test_a_stage_is_stale_when_a_section_it_reads_or_a_stage_below_it_changed(tm
     horizon = CheckpointStore(load_config("smoke", data__horizon=3), results, shipped=shipped)
     assert stage_status(horizon)["vision"].startswith("stale: config data.horizon")
     assert stage_status(horizon)["pretrain"].endswith("vision not current")
+
+
+def test_a_record_made_before_a_field_was_added_was_made_with_its_added_value(tmp_path):
+    older = load_config("smoke").to_dict()
+    del older["data"]["n_validity_configs"]  # validity models trained before the field existed
+    for configs, expected in ((ADDED_FIELDS["data.n_validity_configs"], "current"),
+                              (1, "stale: config data.n_validity_configs changed")):
+        store = CheckpointStore(load_config("smoke", data__n_validity_configs=configs), tmp_path / str(configs),
+                                shipped=tmp_path / "shipped")
+        out = store.trained_dir("validity")
+        out.mkdir(parents=True)
+        (out / "done.json").write_text(json.dumps({"fingerprint": "validity", "config": older}))
+        assert stage_status(store)["validity"] == expected
 
 
 def test_an_episode_file_is_current_only_with_the_record_it_would_run_with(tmp_path):

@@ -44,8 +44,14 @@ STAGE_INPUTS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "critic": ((*_ENV, *_ROLLOUTS, "critic", "train_critic"), ("pretrain",)),
     "trigger": ((*_ENV, *_TRIGGER, "trigger", "train_trigger"), ("posttrain",)),
     "dynamics": ((*_ENV, *_ROLLOUTS, "dynamics", "train_dynamics"), ("pretrain",)),
-    "validity": ((*_ENV, "data.n_validity_tasks", "data.validity_noise_rate", "validity", "train_validity"), ()),
+    "validity": ((*_ENV, "data.n_validity_tasks", "data.n_validity_configs", "data.validity_noise_rate", "validity",
+                  "train_validity"), ()),
 }
+
+
+ADDED_FIELDS = {"data.n_validity_configs": 2}
+"""fields added after the shipped models were trained, with the value they were trained with: a training record
+that lacks one was made with that value"""
 
 
 def _reads(config: dict[str, Any], name: str) -> Any:
@@ -54,7 +60,7 @@ def _reads(config: dict[str, Any], name: str) -> Any:
     section, _, field = name.partition(".")
     values = config.get(section)
     if not isinstance(values, dict) or field:
-        return values.get(field) if isinstance(values, dict) else values
+        return values.get(field, ADDED_FIELDS.get(name)) if isinstance(values, dict) else values
     skip = getattr(SECTION_CLASSES.get(section), "INFERENCE_FIELDS", ())
     return {key: value for key, value in values.items() if key not in skip}
 

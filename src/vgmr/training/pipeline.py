@@ -328,10 +328,11 @@ class Pipeline:
                                   cfg.train_validity, self.checkpoint("validity"), key, seed=cfg.seed, run_config=cfg)
 
     def collect_validity(self) -> dict:
-        """Noisy expert episodes (configurations 0 and 1) of the first `data.n_validity_tasks` board seeds,
-        with a held-piece variant of each state whose hand is empty (`vgmr.data.validity`)."""
+        """Noisy expert episodes (`data.n_validity_configs` configurations each) of the first
+        `data.n_validity_tasks` board seeds, with a held-piece variant of each state whose hand is empty
+        (`vgmr.data.validity`)."""
         data, env = self.config.data, self.config.env
         seeds = self.board_seeds("n_validity_tasks", data.n_validity_tasks)
-        return collect_boards(seeds, 2, self.data_dir("validity"), level=env.level, image_size=env.image_size,
-                              noise_rate=data.validity_noise_rate, max_steps=env.max_steps,
+        return collect_boards(seeds, data.n_validity_configs, self.data_dir("validity"), level=env.level,
+                              image_size=env.image_size, noise_rate=data.validity_noise_rate, max_steps=env.max_steps,
                               shard_size=data.shard_size, seed=self.config.seed)
