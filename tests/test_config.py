@@ -122,7 +122,7 @@ OUT_OF_RANGE = {
     "dynamics.cond_dropout": 1.0, "dynamics.guidance_scale": 0.5, "dynamics.image_guidance_scale": 0.5,
     "dynamics.dtype": "int8",
     "validity.image_size": 0, "validity.depths": [], "validity.hidden_sizes": [8, 0], "validity.embedding_size": 0,
-    "validity.threshold": 0.0, "validity.conditioning": "colour",
+    "validity.threshold": 0.0,
     **{f"data.{name}": 0 for name in ("n_train_tasks", "n_configs", "n_perception_tasks", "n_rollout_tasks",
                                       "n_rollout_configs", "horizon", "shard_size", "n_validity_tasks",
                                       "n_validity_configs", "n_trigger_tasks")},

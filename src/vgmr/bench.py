@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import importlib
 
-SUITES = ("env", "models", "planner", "training")
+SUITES = ("env", "models", "planner", "training", "stages")
 
 
 def run_suites(suites: list[str] | tuple[str, ...] = SUITES) -> None:

@@ -137,10 +137,6 @@ class ValidityConfig:
     """channels of the four stages"""
     embedding_size: int = 16
     """channels of the stem convolution"""
-    conditioning: str = "palette"
-    """"palette": the two images in, one logit per action of the palette out, from pooled features; "action":
-    one logit for the action judged, which comes in as input planes (where each image shows the action's colour,
-    and its verb), so that one colour-blind rule serves every colour"""
     threshold: float = 0.8
     """probability of "accepted" below which an imagined future keeps the current image; at `default`, the threshold
     of the highest balanced accuracy on the planner's first actions at tuning tasks' closed-loop states

@@ -85,7 +85,6 @@ BOUNDS: dict[str, Bound] = {
     "dynamics.image_guidance_scale": _at_least(1), "dynamics.dtype": _one_of(DTYPES),
     "validity.image_size": POSITIVE, "validity.depths": _sizes(), "validity.hidden_sizes": _sizes(),
     "validity.embedding_size": POSITIVE, "validity.threshold": _rate(low_open=True, high_open=True),
-    "validity.conditioning": _one_of(("palette", "action")),
     **{f"data.{name}": POSITIVE for name in ("n_train_tasks", "n_configs", "n_perception_tasks", "n_rollout_tasks",
                                              "n_rollout_configs", "horizon", "shard_size", "n_validity_tasks",
                                              "n_validity_configs", "n_trigger_tasks")},

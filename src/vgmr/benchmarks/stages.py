@@ -1,0 +1,111 @@
+"""One training step of every model stage at the `default` sizes, in one process with every thread.
+
+A step is the forward pass, the backward pass and an AdamW step on a batch of the stage's
+`batch_size`, on random inputs of the stage's shapes (the time does not depend on the values).
+Beside the VLM's step: building its batch (tokenising the prompts, the image processor) and the
+vision tower's share (its forward and backward alone). Where `results/default/training.json`
+records a finished training of the stage, its rows and epochs at this step time give the
+stage's projected training time alone, against the seconds it recorded (validation passes and
+data loading not counted in the projection).
+
+The VLM steps use propose examples; the pre-training batches also hold describe examples,
+whose longer answers make a step slower than this one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from vgmr.benchmarks.models import median_seconds, random_contexts
+from vgmr.config import Config, load_config
+from vgmr.models import ACTIONS, Critic, DiffusionDynamics, ValidityModel, VLMPolicy
+from vgmr.training.vision import PerceptionObjective
+
+RECORD = Path("results/default/training.json")
+
+
+def _timed_step(parameters, loss: Callable[[], torch.Tensor], lr: float, repeats: int) -> float:
+    optimizer = torch.optim.AdamW(list(parameters), lr=lr)
+
+    def step() -> None:
+        optimizer.zero_grad()
+        loss().backward()
+        optimizer.step()
+
+    return median_seconds(step, repeats)
+
+
+def _images(config: Config, count: int, seed: int) -> np.ndarray:
+    size = config.env.image_size
+    return np.random.default_rng(seed).integers(0, 256, (count, size, size, 3), dtype=np.uint8)  # (B, H, W, 3)
+
+
+def stage_steps(config: Config, repeats: int = 3) -> dict[str, float]:
+    """Seconds per training step of each stage (and of the VLM's parts) at `config`'s sizes."""
+    seconds = {}
+    policy = VLMPolicy(config.vlm, seed=config.seed)
+    for stage, train in (("pretrain", config.train_policy), ("posttrain", config.train_posttrain)):
+        contexts = random_contexts(config, train.batch_size)[1]
+        seconds[f"{stage}: build the batch"] = median_seconds(
+            lambda: policy.build_inputs(contexts, ["pick up blue"] * len(contexts)), repeats)
+        batch = policy.build_inputs(contexts, ["pick up blue"] * len(contexts))
+        seconds[stage] = _timed_step(policy.model.parameters(), lambda: policy.loss(batch), train.lr, repeats)
+    tower, pixels = policy.vision_tower, batch["pixel_values"]  # (2B, 3, S, S): every image of the last batch
+    seconds["posttrain: vision tower alone"] = _timed_step(
+        tower.parameters(), lambda: tower(pixel_values=pixels).last_hidden_state.mean(), config.train_posttrain.lr,
+        repeats)
+
+    perception, n = PerceptionObjective(policy), config.train_vision.batch_size
+    goals, currents = _images(config, n, 1), _images(config, n, 2)
+    seconds["vision"] = _timed_step(perception.parameters(),
+                                    lambda: perception.predict({"goal_image": goals, "image": currents})[0].mean(),
+                                    config.train_vision.lr, repeats)
+
+    n = config.train_critic.batch_size
+    critic = Critic(config.critic, seed=config.seed)
+    images, plans = _images(config, 3 * n, 3), [["pick up red", "insert red"]] * n
+    seconds["critic"] = _timed_step(critic.parameters(), lambda: critic.loss(
+        images[:n], images[n:2 * n], images[2 * n:], np.ones(n), plans=plans if critic.reads_plan else None),
+        config.train_critic.lr, repeats)
+
+    n = config.train_dynamics.batch_size
+    dynamics, images = DiffusionDynamics(config.dynamics, seed=config.seed), _images(config, 2 * n, 4)
+    noise = torch.Generator().manual_seed(config.seed)
+    seconds["dynamics"] = _timed_step(dynamics.unet.parameters(), lambda: dynamics.loss(
+        images[:n], ["insert red"] * n, images[n:], generator=noise), config.train_dynamics.lr, repeats)
+
+    n = config.train_validity.batch_size
+    validity, images = ValidityModel(config.validity, seed=config.seed), _images(config, 2 * n, 5)
+    verdicts = np.ones((n, len(ACTIONS)), dtype=bool)
+    seconds["validity"] = _timed_step(validity.parameters(), lambda: validity.loss(
+        images[:n], images[n:], verdicts, verdicts), config.train_validity.lr, repeats)
+    return seconds
+
+
+def projected_seconds(config: Config, stage: str, step: float, record: dict) -> tuple[float, float] | None:
+    """(projected training seconds alone, recorded seconds) of a stage that `record` holds, else None."""
+    entry = record.get("stages", {}).get(stage)
+    if not entry or not entry.get("n_train"):
+        return None
+    train = getattr(config, {"pretrain": "train_policy", "reflectvlm": "train_posttrain"}.get(stage, f"train_{stage}"))
+    steps = math.ceil(entry["n_train"] / train.batch_size) * len(entry["epochs"])
+    return steps * step, entry["seconds"]
+
+
+def run(repeats: int = 3) -> list[tuple[str, float, str]]:
+    config = load_config("default")
+    seconds = stage_steps(config, repeats)
+    rows = [(f"training step, {name}", value, "s") for name, value in seconds.items()]
+    record = json.loads(RECORD.read_text()) if RECORD.is_file() else {}
+    for stage in ("vision", "pretrain", "posttrain", "reflectvlm", "critic", "dynamics", "validity"):
+        projection = projected_seconds(config, stage, seconds["posttrain" if stage == "reflectvlm" else stage], record)
+        if projection:
+            rows.append((f"{stage}: projected alone at the recorded rows and epochs "
+                         f"(recorded {projection[1] / 60:.0f} min)", projection[0] / 60, "min"))
+    return rows
