@@ -3,7 +3,9 @@
 A step is the forward pass, the backward pass and an AdamW step on a batch of the stage's
 `batch_size`, on random inputs of the stage's shapes (the time does not depend on the values).
 Beside the VLM's step: building its batch (tokenising the prompts, the image processor) and the
-vision tower's share (its forward and backward alone). Where `results/default/training.json`
+vision tower's share (its forward and backward alone). Beside the validity model's: reading a
+batch of its stored rows back (noisy expert episodes rendered and written as a parquet shard
+first, then decoded row by row as training reads them, with the rules' verdicts). Where `results/default/training.json`
 records a finished training of the stage, its rows and epochs at this step time give the
 stage's projected training time alone, against the seconds it recorded (validation passes and
 data loading not counted in the projection).
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import tempfile
 from pathlib import Path
 from typing import Callable
 
@@ -24,7 +27,11 @@ import torch
 
 from vgmr.benchmarks.models import median_seconds, random_contexts
 from vgmr.config import Config, load_config
+from vgmr.data.io import ImageDataset, write_shard
+from vgmr.data.validity import board_rows
+from vgmr.env import AssemblyEnv, generate_task
 from vgmr.models import ACTIONS, Critic, DiffusionDynamics, ValidityModel, VLMPolicy
+from vgmr.training.components import VALIDITY_COLUMNS, validity_batch
 from vgmr.training.vision import PerceptionObjective
 
 RECORD = Path("results/default/training.json")
@@ -46,7 +53,20 @@ def _images(config: Config, count: int, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).integers(0, 256, (count, size, size, 3), dtype=np.uint8)  # (B, H, W, 3)
 
 
-def stage_steps(config: Config, repeats: int = 3) -> dict[str, float]:
+def _stored_board_rows(config: Config, count: int) -> ImageDataset:
+    """At least `count` validity rows of noisy expert episodes, written to a parquet shard and read back lazily."""
+    rows, seed = [], 0
+    while len(rows) < count:
+        env = AssemblyEnv(generate_task(seed, config.env.level), config=config.env)
+        rows += board_rows(env, np.random.default_rng(seed), config.data.validity_noise_rate)
+        env.close()
+        seed += 1
+    with tempfile.TemporaryDirectory(prefix="vgmr-bench-") as folder:
+        shard = write_shard(rows, Path(folder) / "boards" / "shard-00000.parquet", "boards")
+        return ImageDataset(shard.parent, "boards", columns=list(VALIDITY_COLUMNS))  # read into memory here
+
+
+def stage_steps(config: Config, repeats: int = 5) -> dict[str, float]:
     """Seconds per training step of each stage (and of the VLM's parts) at `config`'s sizes."""
     seconds = {}
     policy = VLMPolicy(config.vlm, seed=config.seed)
@@ -81,6 +101,9 @@ def stage_steps(config: Config, repeats: int = 3) -> dict[str, float]:
         images[:n], ["insert red"] * n, images[n:], generator=noise), config.train_dynamics.lr, repeats)
 
     n = config.train_validity.batch_size
+    rows = _stored_board_rows(config, n)
+    seconds["validity: read a batch of stored rows"] = median_seconds(
+        lambda: validity_batch([rows[i] for i in range(n)]), repeats)
     validity, images = ValidityModel(config.validity, seed=config.seed), _images(config, 2 * n, 5)
     verdicts = np.ones((n, len(ACTIONS)), dtype=bool)
     seconds["validity"] = _timed_step(validity.parameters(), lambda: validity.loss(
@@ -98,7 +121,7 @@ def projected_seconds(config: Config, stage: str, step: float, record: dict) -> 
     return steps * step, entry["seconds"]
 
 
-def run(repeats: int = 3) -> list[tuple[str, float, str]]:
+def run(repeats: int = 5) -> list[tuple[str, float, str]]:
     config = load_config("default")
     seconds = stage_steps(config, repeats)
     rows = [(f"training step, {name}", value, "s") for name, value in seconds.items()]
