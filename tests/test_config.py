@@ -1,3 +1,4 @@
+import dataclasses
 import re
 
 import pytest
@@ -158,3 +159,11 @@ def test_the_vision_stage_may_be_skipped_and_the_others_may_not():
         load_config("default", train_policy__max_epochs=0)
     with pytest.raises(ValueError, match=r"train_vision.batch_size=0; allowed: >= 1"):
         load_config("default", train_vision__batch_size=0, train_vision__lr=-1)
+
+
+def test_the_hand_rule_is_inert_without_the_trigger_or_without_the_memory():
+    planner = load_config("default").planner
+    assert planner.inert_fields() == ()
+    for change in ({"use_trigger": False}, {"avoid_refused": False, "replay_observed": False}):
+        assert dataclasses.replace(planner, **change).inert_fields() == ("never_confident_when_refused_or_tried",)
+    assert dataclasses.replace(planner, avoid_refused=False).inert_fields() == ()  # the replay alone is a memory

@@ -307,6 +307,13 @@ class PlannerConfig:
     mcts_exploration: float = 1.0
     """MCTS baseline: UCT exploration constant"""
 
+    def inert_fields(self) -> tuple[str, ...]:
+        """The fields that shape nothing in this configuration: the hand rule overrules the trigger with what the
+        memory found, so without either it is inert. A run record leaves them out, so that their value does not
+        set apart episodes that ran alike."""
+        memory = self.avoid_refused or self.replay_observed
+        return () if self.use_trigger and memory else ("never_confident_when_refused_or_tried",)
+
 
 @dataclass
 class ZeroShotConfig:

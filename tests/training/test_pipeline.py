@@ -151,6 +151,20 @@ def test_the_validate_command_writes_every_model_s_metrics(trained, tmp_path):
     assert 0 <= dynamics["sign_agreement_imagined"] <= 1 and 0 <= dynamics["sign_agreement_true"] <= 1
 
 
+def test_the_closed_loop_diagnostics_read_the_trigger_on_the_episodes_they_play(trained):
+    """One play of each episode serves both: the rows are those the trigger's own entry collects."""
+    from vgmr.evaluation.imagination import closed_loop_diagnostics
+    from vgmr.evaluation.trigger_diagnostics import trigger_closed_loop, trigger_report
+
+    config = trained.config
+    metrics, rows = closed_loop_diagnostics(config, str(trained.root.parent), [1900], per_task=2, trigger_rows=True)
+    trigger = trained.load_trigger()
+    alone = trigger_closed_loop(trained.load_policy("posttrain"), trigger, config, [1900], config.env.max_steps + 1)
+    assert 1 <= metrics["states"] <= 2 and len(rows) == alone["states"] >= metrics["states"]
+    assert json.dumps(trigger_report(trigger, rows), sort_keys=True) == json.dumps(alone, sort_keys=True)  # NaN too
+    assert closed_loop_diagnostics(config, str(trained.root.parent), [1900], per_task=2)[1] == []
+
+
 def test_the_training_record_lists_every_stage_with_its_time(trained):
     record = json.loads(trained.write_record().read_text())
     assert set(record["stages"]) == {"data/demos", "data/perception", "data/rollouts", "data/trigger",

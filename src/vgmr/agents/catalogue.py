@@ -159,10 +159,9 @@ def agent_record(method: str, dynamics: str, store: CheckpointStore, seed: int =
     which tell damaged or replaced weights apart. Episodes with equal records are comparable."""
     spec = method_spec(method, dynamics)
     config = store.config.to_dict()
-    planner = dataclasses.asdict(spec.planner_config(store.config.planner))
-    # the hand rule overrules the trigger with what the memory found: without either it shapes nothing
-    if not planner["use_trigger"] or not (planner["avoid_refused"] or planner["replay_observed"]):
-        del planner["never_confident_when_refused_or_tried"]
+    runs_with = spec.planner_config(store.config.planner)
+    planner = {name: value for name, value in dataclasses.asdict(runs_with).items()
+               if name not in runs_with.inert_fields()}
     fields = planner if spec.planner_fields is None else spec.planner_fields
     config["planner"] = {name: planner[name] for name in fields}
     stages = spec.stages(store.config.planner, dynamics, store.config.dynamics.gate_refusals)

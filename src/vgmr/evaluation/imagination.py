@@ -48,6 +48,17 @@ def changed(before: np.ndarray, after: np.ndarray) -> np.ndarray:
 def policy_steps(policy: VLMPolicy, seed: int, config: Config, per_task: int) -> list[ExpertStep]:
     """At most `per_task` states (evenly spread) of the policy's closed-loop episode on task `seed`
     (configuration 0): its top proposal executed, each state labelled with the expert's action."""
+    return evenly_spread(episode_steps(policy, seed, config), per_task)
+
+
+def evenly_spread(steps: list[ExpertStep], count: int) -> list[ExpertStep]:
+    """At most `count` of `steps`, evenly spread from the first to the last, in their order."""
+    keep = sorted(set(np.linspace(0, len(steps) - 1, min(count, len(steps))).round().astype(int)))
+    return [steps[i] for i in keep]
+
+
+def episode_steps(policy: VLMPolicy, seed: int, config: Config) -> list[ExpertStep]:
+    """Every state of the policy's closed-loop episode on task `seed` (`policy_steps`)."""
     task = generate_task(seed, level=config.env.level, config=0)
     env = AssemblyEnv(task, image_size=config.env.image_size, failure_rate=config.env.failure_rate,
                       max_steps=config.env.max_steps)
@@ -63,8 +74,7 @@ def policy_steps(policy: VLMPolicy, seed: int, config: Config, per_task: int) ->
         history.append(action)
         done = terminated or truncated
     env.close()
-    keep = sorted(set(np.linspace(0, len(steps) - 1, min(per_task, len(steps))).round().astype(int)))
-    return [steps[i] for i in keep]
+    return steps
 
 
 def dynamics_counts(step: ExpertStep, actions: list[str], dynamics: Dynamics, sim: SimDynamics) -> Counter:
@@ -116,9 +126,11 @@ def critic_counts(step: ExpertStep, policy: VLMPolicy, dynamics: Dynamics, sim: 
     return counts
 
 
-def diagnose_task(seed: int, config: Config, models: dict[str, Any], per_task: int) -> Counter:
+def diagnose_task(seed: int, config: Config, models: dict[str, Any], per_task: int,
+                  steps: list[ExpertStep] | None = None) -> Counter:
     """Every count of the module's diagnostics on task `seed` (`models`: policy, critic, unet and the
-    gated dynamics the search imagines with)."""
+    gated dynamics the search imagines with), at `per_task` states of `steps` (by default the policy's
+    episode, `episode_steps`)."""
     from vgmr.agents.value_guided import ValueGuidedAgent  # agents sit above evaluation's helpers
 
     policy, critic, imagined = models["policy"], models["critic"], models["dynamics"]
@@ -129,7 +141,7 @@ def diagnose_task(seed: int, config: Config, models: dict[str, Any], per_task: i
                                                  dataclasses.replace(memory_off, value=value), critic=critic)
               for value in VALUES for futures in FUTURES}
     counts = Counter()
-    for step in policy_steps(policy, seed, config, per_task):
+    for step in evenly_spread(episode_steps(policy, seed, config) if steps is None else steps, per_task):
         context = Context(step.obs["goal_image"], step.obs["image"], step.history, step.obs["colors"])
         actions = policy.propose([context], width=config.planner.num_paths)[0].actions
         for name in ("unet", "gated"):
@@ -216,14 +228,22 @@ def _start(parent: int, config: Config, results: str) -> None:
     _load(config, results)
 
 
-def _diagnose(seed: int, per_task: int) -> Counter:
-    return diagnose_task(seed, _WORKER["config"], _WORKER["models"], per_task)
+def _diagnose(seed: int, per_task: int, trigger_rows: bool) -> tuple[Counter, list[dict[str, Any]]]:
+    """`diagnose_task`'s counts, and with `trigger_rows` the trigger's rows at every state of the same episode."""
+    from vgmr.evaluation.trigger_diagnostics import proposal_rows  # it reads this module's episodes
+
+    config, policy = _WORKER["config"], _WORKER["models"]["policy"]
+    steps = episode_steps(policy, seed, config)
+    counts = diagnose_task(seed, config, _WORKER["models"], per_task, steps)
+    return counts, proposal_rows(policy, steps, seed, config) if trigger_rows else []
 
 
-def closed_loop_diagnostics(config: Config, results: str, seeds: list[int], per_task: int,
-                            processes: int = 1) -> dict[str, Any]:
+def closed_loop_diagnostics(config: Config, results: str, seeds: list[int], per_task: int, processes: int = 1,
+                            trigger_rows: bool = False) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """`summarize` of `diagnose_task` on every seed, the tasks split over `processes` spawned
-    single-threaded processes (the models a `CheckpointStore` of `config` finds under `results`)."""
+    single-threaded processes (the models a `CheckpointStore` of `config` finds under `results`); with
+    `trigger_rows`, the trigger's rows (`vgmr.evaluation.trigger_diagnostics.proposal_rows`) at every state of
+    the same episodes, which are played once for both (else no rows)."""
     import multiprocessing
     import os
     from concurrent.futures import ProcessPoolExecutor
@@ -232,15 +252,20 @@ def closed_loop_diagnostics(config: Config, results: str, seeds: list[int], per_
 
     if processes < 1:
         raise ValueError(f"processes={processes}; allowed: >= 1")
-    total = Counter()
+    total, rows = Counter(), []
     if processes == 1:  # in this process: no start-up, and it runs inside a notebook's kernel as well
         _load(config, results)
-        for seed in tqdm(seeds, desc="closed-loop diagnostics", unit="task"):
-            total.update(_diagnose(seed, per_task))
-        return summarize(total)
+        results_per_task = (_diagnose(seed, per_task, trigger_rows) for seed in seeds)
+        for counts, task_rows in tqdm(results_per_task, total=len(seeds), desc="closed-loop diagnostics",
+                                      unit="task"):
+            total.update(counts)
+            rows += task_rows
+        return summarize(total), rows
     with ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"), initializer=_start,
                              initargs=(os.getpid(), config, results)) as pool:
-        jobs = [pool.submit(_diagnose, seed, per_task) for seed in seeds]
+        jobs = [pool.submit(_diagnose, seed, per_task, trigger_rows) for seed in seeds]
         for job in tqdm(jobs, desc="closed-loop diagnostics", unit="task"):
-            total.update(job.result())
-    return summarize(total)
+            counts, task_rows = job.result()
+            total.update(counts)
+            rows += task_rows
+    return summarize(total), rows

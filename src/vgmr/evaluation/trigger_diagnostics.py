@@ -128,10 +128,15 @@ def proposal_row(policy: VLMPolicy, step: ExpertStep, seed: int, width: int) -> 
 
 
 def proposal_states(policy: VLMPolicy, seed: int, config: Config, per_task: int) -> list[dict[str, Any]]:
-    """`proposal_row` at each of at most `per_task` closed-loop states of the policy on task `seed`
-    (`policy_steps`), with the width the planner proposes at (max(K, W))."""
+    """`proposal_rows` at each of at most `per_task` closed-loop states of the policy on task `seed`
+    (`policy_steps`)."""
+    return proposal_rows(policy, policy_steps(policy, seed, config, per_task), seed, config)
+
+
+def proposal_rows(policy: VLMPolicy, steps: Sequence[ExpertStep], seed: int, config: Config) -> list[dict[str, Any]]:
+    """`proposal_row` at each of `steps` of task `seed`, with the width the planner proposes at (max(K, W))."""
     width = max(config.planner.num_paths, config.planner.beam_width)
-    return [proposal_row(policy, step, seed, width) for step in policy_steps(policy, seed, config, per_task)]
+    return [proposal_row(policy, step, seed, width) for step in steps]
 
 
 def collect_trigger_states(policy: VLMPolicy, seeds: Sequence[int], config: Config, out_dir: str | Path,
@@ -191,6 +196,12 @@ def trigger_closed_loop(policy: VLMPolicy, trigger: Trigger, config: Config, see
 
     rows = [row for seed in tqdm(seeds, desc="trigger diagnostics", unit="task")
             for row in proposal_states(policy, seed, config, per_task)]
+    return trigger_report(trigger, rows, thresholds)
+
+
+def trigger_report(trigger: Trigger, rows: Sequence[dict[str, Any]],
+                   thresholds: Sequence[float] = THRESHOLDS) -> dict[str, Any]:
+    """`diagnose` of `trigger` on `proposal_rows`' rows, the trigger's threshold and inputs named beside it."""
     return {"threshold": trigger.config.threshold, "inputs": trigger.config.inputs,
             **diagnose(rows, trigger_confidences(trigger, rows), thresholds)}
 

@@ -140,7 +140,7 @@ def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 
     from vgmr.agents.value_guided import ValueGuidedAgent
     from vgmr.evaluation.accuracy import describe_accuracy, feedback_sensitivity, proposal_accuracy, vision_accuracy
     from vgmr.evaluation.imagination import closed_loop_diagnostics
-    from vgmr.evaluation.trigger_diagnostics import trigger_closed_loop
+    from vgmr.evaluation.trigger_diagnostics import trigger_report
     from vgmr.models.dynamics import SimDynamics
 
     cfg = pipeline.config
@@ -162,12 +162,10 @@ def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 
     with _announced("feedback sensitivity"):
         metrics["feedback_sensitivity"] = feedback_sensitivity(oracle_sim, *where,
                                                                max_states=per_task * len(heldout_seeds))
-    with _announced("closed-loop imagination"):
-        metrics["closed_loop"] = closed_loop_diagnostics(cfg, str(pipeline.root.parent), list(heldout_seeds),
-                                                         per_task, processes)
-    with _announced("closed-loop trigger"):
-        metrics["trigger_closed_loop"] = trigger_closed_loop(policies["posttrain"], pipeline.load_trigger(), cfg,
-                                                             list(heldout_seeds), cfg.env.max_steps + 1)
+    with _announced("closed-loop imagination and trigger"):  # one play of each episode for both
+        metrics["closed_loop"], rows = closed_loop_diagnostics(cfg, str(pipeline.root.parent), list(heldout_seeds),
+                                                               per_task, processes, trigger_rows=True)
+        metrics["trigger_closed_loop"] = trigger_report(pipeline.load_trigger(), rows)
     missing = [name for name in ("demos", "rollouts", "trigger")
                if not (pipeline.data_dir(name) / "manifest.json").is_file()]
     if missing:
