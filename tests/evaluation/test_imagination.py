@@ -2,11 +2,12 @@ import dataclasses
 
 import numpy as np
 import pytest
+import torch
 
 from vgmr.config import load_config
 from vgmr.env import generate_task
 from vgmr.evaluation.imagination import changed, diagnose_task, policy_steps, summarize, table
-from vgmr.models import Critic, SimDynamics, VLMPolicy
+from vgmr.models import Critic, DiffusionDynamics, SimDynamics, VLMPolicy
 
 
 def test_an_image_changes_when_over_one_percent_of_its_pixels_do():
@@ -51,3 +52,16 @@ def test_true_futures_read_as_imagined_ones_when_the_dynamics_are_the_simulator(
         r = metrics[key]
         assert r["reflected_optimal"] - r["proposal_optimal"] == pytest.approx(r["fixed"] - r["broke"])
     assert len(table(metrics)) == 10
+
+
+def test_a_task_s_counts_do_not_depend_on_what_ran_before_it(smoke):
+    """Diffusion futures draw noise: a task seeds its own, so processes and order change nothing."""
+    cfg, policy, critic = smoke
+    # predicting the noise, an untrained UNet draws futures that differ with it (the change barely moves)
+    dynamics = DiffusionDynamics(dataclasses.replace(cfg.dynamics, prediction_type="epsilon"), seed=0)
+    models = {"policy": policy, "critic": critic, "unet": dynamics, "dynamics": dynamics}
+    counts = []
+    for before in (1, 2):
+        torch.manual_seed(before)
+        counts.append(diagnose_task(0, cfg, models, per_task=2))
+    assert counts[0]["critic_refused_estimate_sum"] != 0 and counts[0] == counts[1]  # the critic reads the noise

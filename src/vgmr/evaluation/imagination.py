@@ -30,6 +30,7 @@ from vgmr.env import AssemblyEnv, Expert, generate_task
 from vgmr.env.rules import next_state
 from vgmr.evaluation.accuracy import ExpertStep, decision_kind, ranked_pairs, reflection_counts
 from vgmr.models import Context, Critic, Dynamics, SimDynamics, VLMPolicy
+from vgmr.models.common import seeded
 from vgmr.planner.search import imagine_paths
 
 CHANGED_LEVEL = 25
@@ -130,7 +131,14 @@ def diagnose_task(seed: int, config: Config, models: dict[str, Any], per_task: i
                   steps: list[ExpertStep] | None = None) -> Counter:
     """Every count of the module's diagnostics on task `seed` (`models`: policy, critic, unet and the
     gated dynamics the search imagines with), at `per_task` states of `steps` (by default the policy's
-    episode, `episode_steps`)."""
+    episode, `episode_steps`). The task draws torch's random numbers (the diffusion noise) from `seed`, so
+    that its counts are the same whichever process runs it, and after whichever tasks."""
+    with seeded(seed):
+        return _diagnose_steps(seed, config, models, per_task, steps)
+
+
+def _diagnose_steps(seed: int, config: Config, models: dict[str, Any], per_task: int,
+                    steps: list[ExpertStep] | None) -> Counter:
     from vgmr.agents.value_guided import ValueGuidedAgent  # agents sit above evaluation's helpers
 
     policy, critic, imagined = models["policy"], models["critic"], models["dynamics"]
