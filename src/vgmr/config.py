@@ -172,10 +172,12 @@ class DynamicsConfig:
     """classifier-free guidance on the action; 1 turns it off (one UNet pass per step instead of two)"""
     image_guidance_scale: float = 1.5
     """InstructPix2Pix only: guidance on the current image"""
-    gate_refusals: bool = True
+    gate_refusals: bool = False
     """imagine the current image unchanged where the validity model says the env refuses the action, as the env
-    shows it; False: the UNet imagines every action, as the paper's dynamics do (results/paper_planner/default/
-    ungated/ pairs the two)"""
+    shows it (the paper's planner runs with it: results/paper_planner/); False: the UNet imagines every action, as
+    the paper's dynamics do. Off by default: with the episode memory a refused action is seen unchanged after one
+    try, and the gate's false refusals cost (10 of 30 tuning tasks solved without it, 5 with it:
+    results/default/tuning/2026-12-18_gate-memory/)"""
     dtype: str = "float32"
     """dtype the UNet samples in: float32 (the same images on every CPU, and faster than bfloat16 on CPUs without
     bfloat16 hardware), bfloat16 (1.5-2.3x faster on CPUs with AVX-512 BF16 / AMX, docs/measurements.md) or
@@ -456,6 +458,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "dynamics.pretrained_dir": "checkpoints/instruct-pix2pix",
         "dynamics.num_inference_steps": 20, "dynamics.guidance_scale": 7.5, "dynamics.dtype": "float16",
         "planner.avoid_refused": False, "planner.replay_observed": False,  # the paper's planner
+        "dynamics.gate_refusals": True,  # without the memory, the gate is what shows a refusal unchanged
         # LLaVA-1.5's fine-tuning learning rate (a 13B model, not a from-scratch one).
         "train_policy.lr": 2e-5, "train_posttrain.lr": 2e-5,
         "train_critic.max_epochs": 100, "train_critic.schedule": "constant", "train_dynamics.max_epochs": 30,
