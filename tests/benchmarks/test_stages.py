@@ -12,3 +12,20 @@ def test_a_projection_counts_the_recorded_rows_and_epochs_in_steps_of_the_stages
     record["stages"]["reflectvlm"] = {"n_train": config.train_posttrain.batch_size, "epochs": [{}], "seconds": 1.0}
     assert projected_seconds(config, "reflectvlm", 2.0, record) == pytest.approx((2.0, 1.0))  # posttrain's batches
     assert projected_seconds(config, "dynamics", 0.5, record) is None  # not trained there
+
+
+def test_pretraining_batches_are_read_from_stored_expert_episodes_of_both_kinds():
+    from vgmr.benchmarks.stages import pretraining_batches
+    from vgmr.models import VLMPolicy
+
+    config = load_config("smoke")
+    rows = {name: (value, unit) for name, value, unit in
+            pretraining_batches(config, VLMPolicy(config.vlm, seed=0), repeats=1, tasks=2)}
+    image_tokens = 2 * (config.env.image_size // config.vlm.patch_size) ** 2  # the goal and the current image
+    for kind in ("propose", "describe"):
+        prefix = f"pretrain, stored {kind} examples: "
+        assert {name[len(prefix):] for name in rows if name.startswith(prefix)} == {
+            "read a batch", "build the batch", "tokens a sequence", "training step"}
+        tokens, unit = rows[prefix + "tokens a sequence"]
+        assert unit == "tokens" and tokens > image_tokens  # both images and a prompt
+        assert all(rows[prefix + part][0] > 0 for part in ("read a batch", "build the batch", "training step"))

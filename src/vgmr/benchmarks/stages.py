@@ -10,8 +10,10 @@ records a finished training of the stage, its rows and epochs at this step time 
 stage's projected training time alone, against the seconds it recorded (validation passes and
 data loading not counted in the projection).
 
-The VLM steps use propose examples; the pre-training batches also hold describe examples,
-whose longer answers make a step slower than this one.
+The VLM steps above use short propose examples. Pre-training's own batches are timed too: expert
+episodes of a few train boards, stored as the demos stage stores them and read back, as propose
+examples and as describe examples (which pre-training draws on half the perception rows), with
+their tokens a sequence.
 """
 
 from __future__ import annotations
@@ -24,14 +26,18 @@ from typing import Callable
 
 import numpy as np
 import torch
+from torch.utils.data import Dataset
 
 from vgmr.benchmarks.models import median_seconds, random_contexts
 from vgmr.config import Config, load_config
+from vgmr.data import collect_demos
 from vgmr.data.io import ImageDataset, write_shard
 from vgmr.data.validity import board_rows
 from vgmr.env import AssemblyEnv, generate_task
 from vgmr.models import ACTIONS, Critic, DiffusionDynamics, ValidityModel, VLMPolicy
+from vgmr.seeds import load_seeds
 from vgmr.training.components import VALIDITY_COLUMNS, validity_batch
+from vgmr.training.policy import PolicyExamples, SceneExamples
 from vgmr.training.vision import PerceptionObjective
 
 RECORD = Path("results/default/training.json")
@@ -64,6 +70,37 @@ def _stored_board_rows(config: Config, count: int) -> ImageDataset:
     with tempfile.TemporaryDirectory(prefix="vgmr-bench-") as folder:
         shard = write_shard(rows, Path(folder) / "boards" / "shard-00000.parquet", "boards")
         return ImageDataset(shard.parent, "boards", columns=list(VALIDITY_COLUMNS))  # read into memory here
+
+
+def _stored_pretraining_examples(config: Config, tasks: int) -> dict[str, Dataset]:
+    """Propose and describe examples of expert episodes on the first `tasks` train boards (configuration 0), with
+    the demos stage's noise and retries, written as it writes them and read back lazily."""
+    data, env = config.data, config.env
+    with tempfile.TemporaryDirectory(prefix="vgmr-bench-") as folder:
+        collect_demos(load_seeds("train")[:tasks], 1, folder, level=env.level, image_size=env.image_size,
+                      history_len=data.history_len, horizon=data.horizon, shard_size=data.shard_size,
+                      noise_rate=data.demo_noise_rate, retry_rate=data.demo_retry_rate, max_steps=env.max_steps,
+                      seed=config.seed, kinds=("demos",))
+        demos = Path(folder) / "demos"  # read into memory here
+        return {"propose": PolicyExamples(demos, "demos"), "describe": SceneExamples(demos, 1.0, seed=config.seed)}
+
+
+def pretraining_batches(config: Config, policy: VLMPolicy, repeats: int, tasks: int = 4) -> list[tuple[str, float, str]]:
+    """For stored propose and describe examples: seconds to read a batch of `train_policy.batch_size`, to build
+    its inputs, and a training step on it, and its tokens a sequence."""
+    rows, n = [], config.train_policy.batch_size
+    for kind, dataset in _stored_pretraining_examples(config, tasks).items():
+        indices = [i % len(dataset) for i in range(n)]
+        rows.append((f"pretrain, stored {kind} examples: read a batch",
+                     median_seconds(lambda: [dataset[i] for i in indices], repeats), "s"))
+        contexts, answers = (list(column) for column in zip(*(dataset[i] for i in indices)))
+        rows.append((f"pretrain, stored {kind} examples: build the batch",
+                     median_seconds(lambda: policy.build_inputs(contexts, answers), repeats), "s"))
+        batch = policy.build_inputs(contexts, answers)
+        rows.append((f"pretrain, stored {kind} examples: tokens a sequence", batch["input_ids"].shape[1], "tokens"))
+        rows.append((f"pretrain, stored {kind} examples: training step", _timed_step(
+            policy.model.parameters(), lambda: policy.loss(batch), config.train_policy.lr, repeats), "s"))
+    return rows
 
 
 def stage_steps(config: Config, repeats: int = 5) -> dict[str, float]:
@@ -125,6 +162,7 @@ def run(repeats: int = 5) -> list[tuple[str, float, str]]:
     config = load_config("default")
     seconds = stage_steps(config, repeats)
     rows = [(f"training step, {name}", value, "s") for name, value in seconds.items()]
+    rows += pretraining_batches(config, VLMPolicy(config.vlm, seed=config.seed), repeats)
     record = json.loads(RECORD.read_text()) if RECORD.is_file() else {}
     for stage in ("vision", "pretrain", "posttrain", "reflectvlm", "critic", "dynamics", "validity"):
         projection = projected_seconds(config, stage, seconds["posttrain" if stage == "reflectvlm" else stage], record)
