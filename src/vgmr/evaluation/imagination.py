@@ -206,7 +206,7 @@ def table(metrics: dict[str, Any]) -> list[str]:
         f"pairs, true futures {c['ranking_true']:.1%} of {c['n_pairs_true']}",
         f"critic, paths whose first action is refused ({c['n_refused_paths']}): estimate {c['refused_estimate']:+.2f}, "
         f"truth {c['refused_truth']:+.2f}, mean |error| {c['refused_abs_error']:.2f}",
-        "reflection, memory off | proposal optimal | reflected optimal | fixed | broken",
+        "reflection, memory off, diffusion gated | proposal optimal | reflected optimal | fixed | broken",
     ]
     for value in VALUES:
         for futures in FUTURES:
