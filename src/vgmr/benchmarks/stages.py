@@ -85,7 +85,8 @@ def _stored_pretraining_examples(config: Config, tasks: int) -> dict[str, Datase
         return {"propose": PolicyExamples(demos, "demos"), "describe": SceneExamples(demos, 1.0, seed=config.seed)}
 
 
-def pretraining_batches(config: Config, policy: VLMPolicy, repeats: int, tasks: int = 4) -> list[tuple[str, float, str]]:
+def pretraining_batches(config: Config, policy: VLMPolicy, repeats: int,
+                        tasks: int = 4) -> list[tuple[str, float, str]]:
     """For stored propose and describe examples: seconds to read a batch of `train_policy.batch_size`, to build
     its inputs, and a training step on it, and its tokens a sequence."""
     rows, n = [], config.train_policy.batch_size
