@@ -81,7 +81,8 @@ def _stored_pretraining_examples(config: Config, tasks: int) -> dict[str, Datase
                       history_len=data.history_len, horizon=data.horizon, shard_size=data.shard_size,
                       noise_rate=data.demo_noise_rate, retry_rate=data.demo_retry_rate, max_steps=env.max_steps,
                       seed=config.seed, kinds=("demos",))
-        demos = Path(folder) / "demos"  # read into memory here
+        demos = Path(folder) / "demos"
+        # both read their rows into memory here, before the folder goes
         return {"propose": PolicyExamples(demos, "demos"), "describe": SceneExamples(demos, 1.0, seed=config.seed)}
 
 
