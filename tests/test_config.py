@@ -124,6 +124,7 @@ OUT_OF_RANGE = {
     "dynamics.dtype": "int8",
     "validity.image_size": 0, "validity.depths": [], "validity.hidden_sizes": [8, 0], "validity.embedding_size": 0,
     "validity.threshold": 0.0,
+    "validity.insert_threshold": 1.0,
     **{f"data.{name}": 0 for name in ("n_train_tasks", "n_configs", "n_perception_tasks", "n_rollout_tasks",
                                       "n_rollout_configs", "horizon", "shard_size", "n_validity_tasks",
                                       "n_validity_configs", "n_trigger_tasks")},
@@ -159,6 +160,8 @@ def test_the_vision_stage_may_be_skipped_and_the_others_may_not():
         load_config("default", train_policy__max_epochs=0)
     with pytest.raises(ValueError, match=r"train_vision.batch_size=0; allowed: >= 1"):
         load_config("default", train_vision__batch_size=0, train_vision__lr=-1)
+    with pytest.raises(ValueError, match=r"validity.insert_threshold=0.6; allowed: 0 without the vision stage"):
+        load_config("default", train_vision__max_epochs=0, data__describe_source="demos", validity__insert_threshold=0.6)
 
 
 def test_the_hand_rule_is_inert_without_the_trigger_or_without_the_memory():

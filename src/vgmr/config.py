@@ -141,8 +141,13 @@ class ValidityConfig:
     """probability of "accepted" below which an imagined future keeps the current image; at `default`, the threshold
     of the highest balanced accuracy on the planner's first actions at tuning tasks' closed-loop states
     (experiments/validity_gate/run.py, results/default/probes/validity_gate/)"""
+    insert_threshold: float = 0.0
+    """for an insertion, the probability of "accepted" read by the vision stage's perception head (the piece in the
+    hand upright, the goal's order allowing it: `vgmr.models.perception`) below which the gate keeps the current
+    image, in place of the validity model, which does not read the order; 0: the validity model decides insertions
+    too"""
 
-    INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = ("threshold",)
+    INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = ("threshold", "insert_threshold")
 
 
 @dataclass

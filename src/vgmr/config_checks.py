@@ -85,6 +85,7 @@ BOUNDS: dict[str, Bound] = {
     "dynamics.image_guidance_scale": _at_least(1), "dynamics.dtype": _one_of(DTYPES),
     "validity.image_size": POSITIVE, "validity.depths": _sizes(), "validity.hidden_sizes": _sizes(),
     "validity.embedding_size": POSITIVE, "validity.threshold": _rate(low_open=True, high_open=True),
+    "validity.insert_threshold": _rate(high_open=True),
     **{f"data.{name}": POSITIVE for name in ("n_train_tasks", "n_configs", "n_perception_tasks", "n_rollout_tasks",
                                              "n_rollout_configs", "horizon", "shard_size", "n_validity_tasks",
                                              "n_validity_configs", "n_trigger_tasks")},
@@ -161,6 +162,9 @@ def _check_models(config: Any) -> None:
         width, heads = getattr(vlm, f"{part}_width"), getattr(vlm, f"{part}_heads")
         if width % heads:
             raise ValueError(f"vlm.{part}_heads={heads}; allowed: a divisor of vlm.{part}_width={width}")
+    if config.validity.insert_threshold > 0 and (vlm.pretrained_dir or config.train_vision.max_epochs == 0):
+        raise ValueError(f"validity.insert_threshold={config.validity.insert_threshold}; allowed: 0 without the vision "
+                         "stage (vlm.pretrained_dir set, or train_vision.max_epochs=0), whose perception head it reads")
     if trigger.in_features != vlm.text_width and not vlm.pretrained_dir:
         raise ValueError(f"trigger.in_features={trigger.in_features}; allowed: vlm.text_width={vlm.text_width}")
     if len(critic.depths) != len(critic.hidden_sizes):

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 import torch
 
+from vgmr.config import ValidityConfig
 from vgmr.env import State, Task
 from vgmr.models import ACTIONS, RefusalGate, ValidityModel, action_validity
 
@@ -76,8 +77,9 @@ class _Shifts:
 
 
 class _Verdicts:
-    def __init__(self, accepted):
+    def __init__(self, accepted, insert_threshold=0.0):
         self.accepted = np.array(accepted)
+        self.config = ValidityConfig(insert_threshold=insert_threshold)
 
     def accepts(self, images, goal_images, actions):
         return self.accepted
@@ -96,6 +98,26 @@ def test_the_gate_keeps_the_image_where_the_action_is_refused(images):
     nothing = RefusalGate(inner, _Verdicts([False, False, False]))
     assert np.array_equal(nothing.imagine(current, ["done"] * 3, goal_images=current), current)
     assert len(inner.asked) == 1
+
+
+class _Insertions:
+    """A perception model that gives every insertion the same probability of being accepted."""
+
+    def __init__(self, probability):
+        self.probability = probability
+
+    def insert_accept_probabilities(self, images, goal_images, actions):
+        return np.array([self.probability if a.startswith("insert") else np.nan for a in actions])
+
+
+def test_with_a_perception_model_the_gate_leaves_insertions_to_it(images):
+    actions, current = ["insert red", "pick up blue", "insert blue"], images(3, 8)
+    validity = _Verdicts([False, True, True], insert_threshold=0.5)
+    assert RefusalGate(_Shifts(), validity, _Insertions(0.7)).accepts(current, current, actions).tolist() == [
+        True, True, True]
+    assert RefusalGate(_Shifts(), validity, _Insertions(0.3)).accepts(current, current, actions).tolist() == [
+        False, True, False]
+    assert RefusalGate(_Shifts(), validity).accepts(current, current, actions).tolist() == [False, True, True]
 
 
 def test_round_trip(cfg, tmp_path, images):

@@ -5,6 +5,7 @@ import json
 import pytest
 import torch
 
+from vgmr.agents.catalogue import agent_record
 from vgmr.config import load_config
 from vgmr.data import DataError, ImageDataset, load_manifest
 from vgmr.models import RefusalGate
@@ -35,7 +36,7 @@ def test_inference_settings_retrain_nothing_and_reach_the_loaded_models(trained)
     outputs = sorted(p for p in trained.root.rglob("*") if p.is_file())
     stamps = {p: p.stat().st_mtime_ns for p in outputs}
     config = load_config("smoke", trigger__threshold=0.9, vlm__num_candidates=2, validity__threshold=0.7,
-                         dynamics__gate_refusals=True,
+                         validity__insert_threshold=0.6, dynamics__gate_refusals=True,
                          dynamics__num_inference_steps=2, dynamics__guidance_scale=3.0, dynamics__dtype="bfloat16")
     retuned = Pipeline(config, results=trained.root.parent)
     for stage in STAGES:
@@ -44,6 +45,8 @@ def test_inference_settings_retrain_nothing_and_reach_the_loaded_models(trained)
     assert json.loads((trained.checkpoint("dynamics") / "best" / CONFIG_FILE).read_text())["dtype"] == "float32"
     gated = retuned.load_dynamics()
     assert isinstance(gated, RefusalGate) and gated.validity.config.threshold == 0.7
+    assert gated.validity.config.insert_threshold == 0.6 and gated.perception is not None  # it decides insertions
+    assert set(agent_record("ours", "diffusion", retuned.store)["models"]) >= {"validity", "vision"}
     assert not isinstance(Pipeline(load_config("smoke", dynamics__gate_refusals=False), trained.root.parent)
                           .load_dynamics(), RefusalGate)
     dynamics = gated.dynamics

@@ -47,9 +47,10 @@ class MethodSpec:
     def planner_config(self, base: PlannerConfig) -> PlannerConfig:
         return dataclasses.replace(base, **self.planner)
 
-    def stages(self, base: PlannerConfig, dynamics: str, gate_refusals: bool) -> list[str]:
+    def stages(self, base: PlannerConfig, dynamics: str, gate_refusals: bool, gate_reads_insertions: bool) -> list[str]:
         """The training stages whose checkpoints the agent loads (the validity model's with the
-        diffusion dynamics when `gate_refusals`)."""
+        diffusion dynamics when `gate_refusals`, and the vision stage's perception head when the gate
+        asks it about insertions)."""
         planner = self.planner_config(base)
         value_guided = self.build is _value_guided
         diffusion = self.imagines and dynamics == "diffusion"
@@ -59,6 +60,7 @@ class MethodSpec:
             *(["trigger"] if value_guided and planner.use_trigger else []),
             *(["dynamics"] if diffusion else []),
             *(["validity"] if diffusion and gate_refusals else []),
+            *(["vision"] if diffusion and gate_refusals and gate_reads_insertions else []),
         ]
 
 
@@ -149,7 +151,7 @@ def build_agent(method: str, dynamics: str, store: CheckpointStore, seed: int = 
 
 # The config section of each stage's model (its inference fields reach the loaded model).
 MODEL_SECTIONS = {"pretrain": "vlm", "posttrain": "vlm", "reflectvlm": "vlm", "critic": "critic",
-                  "trigger": "trigger", "dynamics": "dynamics", "validity": "validity"}
+                  "trigger": "trigger", "dynamics": "dynamics", "validity": "validity", "vision": "vlm"}
 
 
 def agent_record(method: str, dynamics: str, store: CheckpointStore, seed: int = 0) -> dict:
@@ -164,7 +166,8 @@ def agent_record(method: str, dynamics: str, store: CheckpointStore, seed: int =
                if name not in runs_with.inert_fields()}
     fields = planner if spec.planner_fields is None else spec.planner_fields
     config["planner"] = {name: planner[name] for name in fields}
-    stages = spec.stages(store.config.planner, dynamics, store.config.dynamics.gate_refusals)
+    stages = spec.stages(store.config.planner, dynamics, store.config.dynamics.gate_refusals,
+                         store.config.validity.insert_threshold > 0)
     sections = {"env", *(MODEL_SECTIONS[stage] for stage in stages)}
     if fields:
         sections.add("planner")

@@ -28,6 +28,7 @@ from vgmr.config import Config, with_inference_fields
 from vgmr.errors import InputError, read_json
 from vgmr.models.critic import Critic
 from vgmr.models.dynamics import DiffusionDynamics
+from vgmr.models.perception import Perception
 from vgmr.models.trigger import Trigger
 from vgmr.models.validity import RefusalGate, ValidityModel
 from vgmr.models.vlm import VLMPolicy
@@ -114,13 +115,20 @@ class CheckpointStore:
         load = functools.partial(DiffusionDynamics.from_pretrained, run=self.config.dynamics)
         dynamics = self._load("dynamics", load)
         gate = self.config.dynamics.gate_refusals if gate is None else gate
-        return RefusalGate(dynamics, self.load_validity()) if gate else dynamics
+        if not gate:
+            return dynamics
+        reads_insertions = self.config.validity.insert_threshold > 0
+        return RefusalGate(dynamics, self.load_validity(), self.load_perception() if reads_insertions else None)
 
     def load_validity(self) -> ValidityModel:
         """The trained validity model, deciding at this configuration's threshold."""
         model = self._load("validity", ValidityModel.from_pretrained)
         model.config = with_inference_fields(model.config, self.config.validity)
         return model
+
+    def load_perception(self) -> Perception:
+        """The vision stage's tower and perception head (`vgmr.models.perception`)."""
+        return self._load("vision", lambda best: Perception.from_pretrained(best, self.config.vlm))
 
     def _load(self, stage: str, loader: Callable[[Path], T]) -> T:
         """`loader(best)` after checking that every weight file of `best/` holds finite values; a

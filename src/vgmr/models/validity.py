@@ -28,6 +28,7 @@ from vgmr.env import State, Task, parse_action
 from vgmr.env.rules import transition
 from vgmr.models.common import CheckpointedModule, resolve_device, seeded, to_float_images
 from vgmr.models.dynamics import ACTIONS, Dynamics, action_ids
+from vgmr.models.perception import Perception
 
 
 def action_validity(task: Task, state: State) -> tuple[np.ndarray, np.ndarray]:
@@ -97,16 +98,27 @@ class RefusalGate:
     The env leaves the image as it was after a refused action; the gated model does the same for
     the actions its validity model calls refused, and asks `dynamics` only for the others. It
     needs the goal images (`imagine(..., goal_images=...)`), which show what the validity hinges on.
+    With `perception` (`vgmr.models.perception`), that model decides the insertions instead, at
+    `validity.config.insert_threshold`: it reads the order the pieces go in, which the validity
+    model does not.
     """
 
-    def __init__(self, dynamics: Dynamics, validity: ValidityModel):
-        self.dynamics, self.validity = dynamics, validity
+    def __init__(self, dynamics: Dynamics, validity: ValidityModel, perception: Perception | None = None):
+        self.dynamics, self.validity, self.perception = dynamics, validity, perception
+
+    def accepts(self, images: np.ndarray, goal_images: np.ndarray, actions: Sequence[str]) -> np.ndarray:
+        """bool (B,): whether the gate lets the dynamics imagine each image's action."""
+        accepted = self.validity.accepts(images, goal_images, actions)  # (B,)
+        if self.perception is not None:
+            insert = self.perception.insert_accept_probabilities(images, goal_images, actions)  # (B,), NaN: no say
+            accepted = np.where(np.isnan(insert), accepted, insert >= self.validity.config.insert_threshold)
+        return accepted
 
     def imagine(self, images: np.ndarray, actions: Sequence[str], states: Sequence[Any] | None = None,
                 generator: torch.Generator | None = None, goal_images: np.ndarray | None = None) -> np.ndarray:
         if goal_images is None:
             raise ValueError("a refusal-gated dynamics model needs the goal images (goal_images=...)")
-        accepted = self.validity.accepts(images, goal_images, actions)  # (B,)
+        accepted = self.accepts(images, goal_images, actions)  # (B,)
         out = images.copy()  # (B, H, W, 3): a refused action changes nothing
         if accepted.any():
             keep = np.flatnonzero(accepted)

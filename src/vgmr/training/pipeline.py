@@ -39,13 +39,14 @@ from vgmr.data.validity import collect_boards
 from vgmr.errors import read_json
 from vgmr.models import Critic, RefusalGate, Trigger, ValidityModel, VLMPolicy
 from vgmr.models.dynamics import DiffusionDynamics
+from vgmr.models.perception import Perception
 from vgmr.models.store import CheckpointStore
 from vgmr.provenance import run_info, write_record_if_changed
 from vgmr.seeds import load_seeds
 from vgmr.training import components
 from vgmr.training.loop import is_up_to_date, read_metrics
 from vgmr.training.policy import SceneExamples, examples, seeded_share, train_policy
-from vgmr.training.vision import PerceptionObjective, train_vision
+from vgmr.training.vision import train_vision
 
 STAGES = ("demos", "vision", "pretrain", "rollouts", "posttrain", "reflectvlm", "critic", "trigger", "dynamics",
           "validity")
@@ -91,11 +92,9 @@ class Pipeline:
         """A finished policy: "pretrain", "posttrain" or "reflectvlm"."""
         return self.store.load_policy(name)
 
-    def load_vision(self) -> PerceptionObjective:
+    def load_vision(self) -> Perception:
         """The pre-trained vision tower with its perception head (the vision stage must have finished)."""
-        objective = PerceptionObjective(VLMPolicy(self.config.vlm, seed=self.config.seed))
-        objective.load_pretrained(self.store.stage_dir("vision") / "best")
-        return objective
+        return self.store.load_perception()
 
     def load_critic(self) -> Critic:
         return self.store.load_critic()

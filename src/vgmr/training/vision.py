@@ -27,7 +27,6 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
-from safetensors.torch import load_file, save_file
 from torch.utils.data import Dataset
 
 from vgmr.config import TrainConfig
@@ -35,15 +34,11 @@ from vgmr.data import ImageDataset
 from vgmr.env import COLORS, Expert, State, Task
 from vgmr.models import VLMPolicy
 from vgmr.models.common import seeded
+from vgmr.models.perception import COLOR_INDEX, PLACEMENT_CLASSES, Perception
 from vgmr.training.loop import FitResult, fit
 
-PLACEMENT_CLASSES = ("absent", "inserted", "upright", "lying", "held upright", "held lying")
-"""what the current-image head tells apart for each palette colour (a held piece's orientation
-decides between reorient and insert, so it is a class of its own)"""
 MASKED = -1
 """label of an ordered pair that is not two pieces of the task (no loss, not scored)"""
-HEAD_FILE = "perception_head.safetensors"
-_COLOR_INDEX = {color: i for i, color in enumerate(COLORS)}
 
 
 def perception_labels(expert: Expert, state: State) -> dict[str, np.ndarray]:
@@ -54,7 +49,7 @@ def perception_labels(expert: Expert, state: State) -> dict[str, np.ndarray]:
     must come out (`Expert.blockers`). Entries of colours the task lacks (and the diagonal of
     `before`) are MASKED.
     """
-    task, index = expert.task, _COLOR_INDEX
+    task, index = expert.task, COLOR_INDEX
     before = np.full((len(COLORS), len(COLORS)), MASKED, np.float32)
     placement = np.zeros(len(COLORS), np.int64)
     blocking = np.full(len(COLORS), MASKED, np.float32)
@@ -89,57 +84,8 @@ class PerceptionExamples(Dataset):
         return {"goal_image": row["goal_image"], "image": row["image"], **labels}
 
 
-class PerceptionHead(torch.nn.Module):
-    """One learnt query per palette colour reads both images' patch tokens (two cross-attention
-    layers, as a language model reads them after the projector); each colour's state then
-    gives its placement and blocking logits, and each pair of states the "before" logit.
-
-    Attention over tokens, rather than an MLP on the flattened grid, is what lets the labels
-    generalise to new boards: with 1,800 training boards a flattened head read the held-out
-    boards' dependency pairs at chance (README, probes).
-    """
-
-    def __init__(self, width: int, n_colors: int, heads: int):
-        super().__init__()
-        self.queries = torch.nn.Parameter(0.02 * torch.randn(n_colors, width))
-        self.source = torch.nn.Parameter(0.02 * torch.randn(2, width))  # goal image or current image
-        self.read = torch.nn.ModuleList(torch.nn.MultiheadAttention(width, heads, batch_first=True) for _ in range(2))
-        self.mlp = torch.nn.Sequential(torch.nn.Linear(width, 2 * width), torch.nn.GELU(),
-                                       torch.nn.Linear(2 * width, width))
-        self.pair = torch.nn.Sequential(torch.nn.Linear(2 * width, 2 * width), torch.nn.GELU(),
-                                        torch.nn.Linear(2 * width, 1))
-        self.piece = torch.nn.Linear(width, len(PLACEMENT_CLASSES) + 1)
-
-    def forward(self, goal: torch.Tensor, current: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        tokens = torch.cat([goal + self.source[0], current + self.source[1]], 1)  # (B, 2P, W)
-        state = self.queries.expand(len(goal), -1, -1)  # (B, C, W)
-        for attention in self.read:
-            state = state + attention(state, tokens, tokens, need_weights=False)[0]
-        state = state + self.mlp(state)  # (B, C, W)
-        n = state.shape[1]
-        pairs = torch.cat([state[:, :, None].expand(-1, -1, n, -1), state[:, None].expand(-1, n, -1, -1)], -1)
-        before = self.pair(pairs).squeeze(-1)  # (B, C, C): row i must go in before column j
-        piece = self.piece(state)  # (B, C, placements + 1)
-        return before, piece[..., :-1], piece[..., -1]
-
-
-class PerceptionObjective(torch.nn.Module):
+class PerceptionObjective(Perception):
     """The VLM's vision tower, a `PerceptionHead` on its patch tokens, and the labels' losses."""
-
-    def __init__(self, policy: VLMPolicy):
-        super().__init__()
-        self.tower = policy.vision_tower
-        self._policy = policy  # not a Module: kept out of the parameter tree
-        vision = self.tower.config
-        self.head = PerceptionHead(vision.hidden_size, len(COLORS), vision.num_attention_heads)
-
-    def _tokens(self, images: np.ndarray) -> torch.Tensor:
-        pixels = self._policy.pixel_values(list(images))  # (B, 3, S, S)
-        return self.tower(pixel_values=pixels).last_hidden_state[:, 1:]  # (B, P, W): the patches, as LLaVA takes them
-
-    def predict(self, batch: dict[str, Any]) -> tuple[torch.Tensor, ...]:
-        """Logits: before (B, C, C), placement (B, C, 6), blocking (B, C)."""
-        return self.head(self._tokens(batch["goal_image"]), self._tokens(batch["image"]))
 
     def forward(self, batch: dict[str, Any]) -> torch.Tensor:
         before_logits, placement_logits, blocking_logits = self.predict(batch)
@@ -151,22 +97,13 @@ class PerceptionObjective(torch.nn.Module):
                 + F.cross_entropy(placement_logits.flatten(0, 1), placement.flatten())
                 + F.binary_cross_entropy_with_logits(blocking_logits[present], blocking[present]))
 
-    def save_pretrained(self, path: Path) -> None:
-        """The tower as a `CLIPVisionModel` directory, plus the head for `vgmr validate`."""
-        self.tower.save_pretrained(path)
-        save_file({k: v.contiguous() for k, v in self.head.state_dict().items()}, str(Path(path) / HEAD_FILE))
-
-    def load_pretrained(self, path: Path) -> None:
-        self._policy.load_vision_tower(path)  # the tower is the policy's own
-        self.head.load_state_dict(load_file(str(Path(path) / HEAD_FILE)))
-
 
 def collate(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return {key: np.stack([row[key] for row in rows]) for key in rows[0]}
 
 
 @torch.no_grad()
-def perception_accuracy(objective: PerceptionObjective, dataset: Dataset, batch_size: int = 128) -> dict[str, float]:
+def perception_accuracy(objective: Perception, dataset: Dataset, batch_size: int = 128) -> dict[str, float]:
     """Accuracy of the head on `dataset`: the direction of every dependent pair (one piece of
     it must go in before the other), the placement of every piece of the task, and the recall
     and precision of the blocking pieces."""
