@@ -161,7 +161,8 @@ def test_the_vision_stage_may_be_skipped_and_the_others_may_not():
     with pytest.raises(ValueError, match=r"train_vision.batch_size=0; allowed: >= 1"):
         load_config("default", train_vision__batch_size=0, train_vision__lr=-1)
     with pytest.raises(ValueError, match=r"validity.insert_threshold=0.6; allowed: 0 without the vision stage"):
-        load_config("default", train_vision__max_epochs=0, data__describe_source="demos", validity__insert_threshold=0.6)
+        load_config("default", train_vision__max_epochs=0, data__describe_source="demos",
+                    validity__insert_threshold=0.6)
 
 
 def test_the_hand_rule_is_inert_without_the_trigger_or_without_the_memory():

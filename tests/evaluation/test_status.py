@@ -3,9 +3,9 @@
 import json
 
 from vgmr.agents.catalogue import agent_record
-from vgmr.config import load_config
-from vgmr.evaluation.harness import record_path
-from vgmr.evaluation.status import ADDED_FIELDS, episode_status, report, stage_status
+from vgmr.config import ADDED_FIELDS, load_config
+from vgmr.evaluation.harness import record_changes, record_path
+from vgmr.evaluation.status import episode_status, report, stage_status
 from vgmr.models.store import CheckpointStore
 
 
@@ -48,6 +48,16 @@ def test_a_record_made_before_a_field_was_added_was_made_with_its_added_value(tm
         out.mkdir(parents=True)
         (out / "done.json").write_text(json.dumps({"fingerprint": "validity", "config": older}))
         assert stage_status(store)["validity"] == expected
+
+
+def test_an_episode_record_made_before_a_field_was_added_was_made_with_its_added_value():
+    now = {"config": {"validity": {"threshold": 0.8, "insert_threshold": 0.0}}}
+    older = {"config": {"validity": {"threshold": 0.8}}}  # gated runs made before the perception head could decide
+    assert ADDED_FIELDS["validity.insert_threshold"] == 0.0 and record_changes(older, now) == []
+    reading = {"config": {"validity": {"threshold": 0.8, "insert_threshold": 0.8}}}
+    assert record_changes(older, reading) == ["config.validity.insert_threshold: 0.0 -> 0.8"]
+    assert record_changes({"config": {}}, {"config": {"env": {"max_steps": 5}}}) == [
+        "config.env.max_steps: None -> 5"]  # a field not in ADDED_FIELDS is unknown
 
 
 def test_an_episode_file_is_current_only_with_the_record_it_would_run_with(tmp_path):

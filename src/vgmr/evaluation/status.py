@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from vgmr.agents.catalogue import METHODS, agent_record
-from vgmr.config import Config
+from vgmr.config import ADDED_FIELDS, Config
 from vgmr.errors import InputError
 from vgmr.evaluation.harness import record_changes, run_records
 from vgmr.models.store import CheckpointStore
@@ -47,11 +47,6 @@ STAGE_INPUTS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "validity": ((*_ENV, "data.n_validity_tasks", "data.n_validity_configs", "data.validity_noise_rate", "validity",
                   "train_validity"), ()),
 }
-
-
-ADDED_FIELDS = {"data.n_validity_configs": 2}
-"""fields added after the shipped models were trained, with the value they were trained with: a training record
-that lacks one was made with that value"""
 
 
 def _reads(config: dict[str, Any], name: str) -> Any:
