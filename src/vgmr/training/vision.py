@@ -13,8 +13,10 @@ state (`perception_labels`):
 - current image: every palette colour's placement: absent, inserted, upright, lying, or in hand
   upright or lying; and whether it blocks (an inserted piece that must come out).
 
-The heads only carry the labels: VLM pre-training starts from the tower alone
-(`VLMPolicy.load_vision_tower`) and trains it further with the rest of the model.
+The heads carry the labels: VLM pre-training starts from the tower alone
+(`VLMPolicy.load_vision_tower`) and trains it further with the rest of the model, while the
+tower as trained here and its head stay a model of their own (`vgmr.models.perception`), which
+the refusal gate can ask about insertions.
 """
 
 from __future__ import annotations
@@ -103,16 +105,16 @@ def collate(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 @torch.no_grad()
-def perception_accuracy(objective: Perception, dataset: Dataset, batch_size: int = 128) -> dict[str, float]:
+def perception_accuracy(perception: Perception, dataset: Dataset, batch_size: int = 128) -> dict[str, float]:
     """Accuracy of the head on `dataset`: the direction of every dependent pair (one piece of
     it must go in before the other), the placement of every piece of the task, and the recall
     and precision of the blocking pieces."""
-    objective.eval()
+    perception.eval()
     hits = dict.fromkeys(("dependency_pairs", "placements", "blocking_recall", "blocking_precision"), 0)
     totals = dict(hits)
     for start in range(0, len(dataset), batch_size):
         batch = collate([dataset[i] for i in range(start, min(start + batch_size, len(dataset)))])
-        before_logits, placement_logits, blocking_logits = (t.cpu().numpy() for t in objective.predict(batch))
+        before_logits, placement_logits, blocking_logits = (t.cpu().numpy() for t in perception.predict(batch))
         before, placement, blocking = batch["before"], batch["placement"], batch["blocking"]
         dependent = (before == 1) | (before.transpose(0, 2, 1) == 1)  # (B, C, C)
         said_blocking = (blocking_logits > 0) & (blocking != MASKED)
