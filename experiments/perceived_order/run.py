@@ -22,8 +22,7 @@ import torch
 from vgmr.config import load_config
 from vgmr.env import parse_action
 from vgmr.env.rules import transition
-from vgmr.evaluation.imagination import policy_steps
-from vgmr.models import Context
+from vgmr.evaluation.imagination import first_actions, policy_steps
 from vgmr.models.store import CheckpointStore
 from vgmr.provenance import run_info, write_json_atomic
 from vgmr.seeds import load_seeds
@@ -47,9 +46,8 @@ rows = []
 for seed in load_seeds(args.split)[:args.tasks]:
     for step in policy_steps(policy, seed, cfg, args.per_task):
         obs, task, state = step.obs, step.obs["task"], step.obs["state"]
-        actions = [action for action in policy.propose(
-            [Context(obs["goal_image"], obs["image"], step.history, obs["colors"])],
-            width=cfg.planner.num_paths)[0].actions if parse_action(action).verb == "insert"]
+        actions = [action for action in first_actions(policy, step, cfg.planner.num_paths)
+                   if parse_action(action).verb == "insert"]
         if not actions:
             continue
         images, goals = obs["image"][None][[0] * len(actions)], obs["goal_image"][None][[0] * len(actions)]

@@ -19,8 +19,8 @@ import torch
 from vgmr.config import load_config
 from vgmr.env import parse_action
 from vgmr.env.rules import transition
-from vgmr.evaluation.imagination import policy_steps
-from vgmr.models import Context, ValidityModel
+from vgmr.evaluation.imagination import first_actions, policy_steps
+from vgmr.models import ValidityModel
 from vgmr.models.store import CheckpointStore
 from vgmr.provenance import run_info, write_json_atomic
 from vgmr.seeds import load_seeds
@@ -52,8 +52,7 @@ scores, accepted, reasons = [], [], []
 for seed in load_seeds(args.split)[:args.tasks]:
     for step in policy_steps(policy, seed, cfg, args.per_task):
         obs, task, state = step.obs, step.obs["task"], step.obs["state"]
-        actions = policy.propose([Context(obs["goal_image"], obs["image"], step.history, obs["colors"])],
-                                 width=cfg.planner.num_paths)[0].actions
+        actions = first_actions(policy, step, cfg.planner.num_paths)
         repeat = [0] * len(actions)
         scores += validity.accept_probabilities(obs["image"][None][repeat], obs["goal_image"][None][repeat],
                                                 actions).tolist()

@@ -418,11 +418,11 @@ class Config:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
 
-# Scale presets: overrides of the defaults above, as "section.field" -> value.
 ADDED_FIELDS: dict[str, Any] = {"data.n_validity_configs": 2, "validity.insert_threshold": 0.0}
 """fields added after records were written (models trained, episodes run), with the value those records were made
 with: a record that lacks one was made with that value"""
 
+# Scale presets: overrides of the defaults above, as "section.field" -> value.
 PRESETS: dict[str, dict[str, Any]] = {
     "smoke": {
         "env.image_size": 64,

@@ -52,6 +52,12 @@ def policy_steps(policy: VLMPolicy, seed: int, config: Config, per_task: int) ->
     return evenly_spread(episode_steps(policy, seed, config), per_task)
 
 
+def first_actions(policy: VLMPolicy, step: ExpertStep, width: int) -> list[str]:
+    """The planner's first actions at `step`: the policy's `width` best proposals, best first."""
+    context = Context(step.obs["goal_image"], step.obs["image"], step.history, step.obs["colors"])
+    return policy.propose([context], width=width)[0].actions
+
+
 def evenly_spread(steps: list[ExpertStep], count: int) -> list[ExpertStep]:
     """At most `count` of `steps`, evenly spread from the first to the last, in their order."""
     keep = sorted(set(np.linspace(0, len(steps) - 1, min(count, len(steps))).round().astype(int)))
@@ -150,8 +156,7 @@ def _diagnose_steps(seed: int, config: Config, models: dict[str, Any], per_task:
               for value in VALUES for futures in FUTURES}
     counts = Counter()
     for step in evenly_spread(episode_steps(policy, seed, config) if steps is None else steps, per_task):
-        context = Context(step.obs["goal_image"], step.obs["image"], step.history, step.obs["colors"])
-        actions = policy.propose([context], width=config.planner.num_paths)[0].actions
+        actions = first_actions(policy, step, config.planner.num_paths)
         for name in ("unet", "gated"):
             dynamics = models["unet"] if name == "unet" else imagined
             counts.update({f"{name}_{k}": v for k, v in dynamics_counts(step, actions, dynamics, sim).items()})

@@ -99,7 +99,8 @@ class Perception(torch.nn.Module):
         Each other colour counts as far as it is a piece of the task (not "absent"); the readings
         are taken as independent."""
         out = np.full(len(actions), np.nan)
-        inserts = [i for i, action in enumerate(actions) if parse_action(action).verb == "insert"]
+        parsed = [parse_action(action) for action in actions]
+        inserts = [i for i, action in enumerate(parsed) if action.verb == "insert"]
         if not inserts:
             return out
         before, placement, _ = self.predict({"goal_image": goal_images[inserts], "image": images[inserts]})
@@ -109,7 +110,7 @@ class Perception(torch.nn.Module):
         inside = placement[..., PLACEMENT_CLASSES.index("inserted")]  # (N, C)
         held_upright = placement[..., PLACEMENT_CLASSES.index("held upright")]  # (N, C)
         for row, i in enumerate(inserts):
-            c = COLOR_INDEX[parse_action(actions[i]).color]
+            c = COLOR_INDEX[parsed[i].color]
             predecessor_out = present[row] * before[row, :, c] * (1 - inside[row])  # (C,)
             successor_in = before[row, c, :] * inside[row]  # (C,)
             allowed = (1 - predecessor_out) * (1 - successor_in)  # (C,)
