@@ -123,13 +123,17 @@ def test_a_stage_that_cannot_read_or_write_a_file_ends_in_one_line_naming_it(tmp
     assert one_line(raised).startswith("vgmr train: /r/smoke/")
 
 
-def test_an_up_to_date_stage_writes_nothing(tmp_path):
+def test_an_up_to_date_stage_writes_nothing_and_the_log_names_the_host_and_each_stages_time(tmp_path, capsys):
+    from vgmr.provenance import host
+
     args = ["train", "demos", "--results", str(tmp_path), "--scale", "smoke", "--set", "data__n_train_tasks=1",
             "--set", "data__n_configs=1", "--set", "env__image_size=32"]
     assert main(args) == 0
     before = snapshot(tmp_path)
     assert main(args) == 0
     assert snapshot(tmp_path) == before
+    log = capsys.readouterr().out
+    assert f"[smoke] on {host()}" in log and re.search(r"^\[smoke\] stage demos: \d+ s", log, re.M)
 
 
 def test_vgmr_compare_pairs_two_episode_files_by_task(tmp_path, capsys):

@@ -24,7 +24,10 @@ def test_step_times_survive_an_interruption_and_add_up_over_calls(tmp_path, monk
     clock = itertools.count(step=5.0)  # every reading 5 s after the last: each step "takes" 5 s
     monkeypatch.setattr(reproduce.time, "perf_counter", lambda: next(clock))
     stamps = iter(["2026-01-01T00:00:00+00:00", "2026-01-01T01:00:00+00:00"])
-    monkeypatch.setattr(reproduce, "stamp", lambda: {"git_revision": "abc", "written_at": next(stamps)})
+    monkeypatch.setattr(reproduce, "stamp",
+                        lambda: {"git_revision": "abc", "written_at": next(stamps), "host": "a CPU, 2 cores"})
+    ticks = itertools.count(step=100)  # every reading 100 ticks after the last
+    monkeypatch.setattr(reproduce, "cpu_ticks", lambda: (next(ticks) // 10, next(ticks)))
     first = StepTimes(tmp_path, "smoke")
     with first.measure("demos"):
         pass
@@ -40,7 +43,9 @@ def test_step_times_survive_an_interruption_and_add_up_over_calls(tmp_path, monk
     assert first.path.name == "2026-01-01T000000Z.json"
     assert first.path.read_bytes() == written  # a call never rewrites another's record
     assert json.loads(resumed.path.read_text()) == {"git_revision": "abc", "started_at": "2026-01-01T01:00:00+00:00",
-                                                    "seconds": {"demos": 5.0, "pretrain": 5.0}}
+                                                    "host": "a CPU, 2 cores",
+                                                    "seconds": {"demos": 5.0, "pretrain": 5.0},
+                                                    "stolen_percent": {"demos": 10.0, "pretrain": 10.0}}
     assert reproduce.total_seconds(tmp_path) == {"demos": 10.0, "pretrain": 5.0}
 
 

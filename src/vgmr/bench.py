@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import importlib
 
+from vgmr.provenance import cpu_ticks, host, stolen_percent
+
 SUITES = ("env", "models", "planner", "training", "stages")
 
 
@@ -12,6 +14,7 @@ def run_suites(suites: list[str] | tuple[str, ...] = SUITES) -> None:
     unknown = sorted(set(suites) - set(SUITES))
     if unknown:
         raise ValueError(f"unknown benchmark suite {', '.join(unknown)}; allowed: {', '.join(SUITES)}")
+    print(f"[bench] on {host()}", flush=True)
     for suite in suites:
         try:
             module = importlib.import_module(f"vgmr.benchmarks.{suite}")
@@ -20,5 +23,9 @@ def run_suites(suites: list[str] | tuple[str, ...] = SUITES) -> None:
                 raise
             print(f"[{suite}] not built yet")
             continue
+        ticks = cpu_ticks()
         for name, value, unit in module.run():
             print(f"[{suite}] {name}: {value:.3g} {unit}", flush=True)
+        stolen = stolen_percent(ticks, cpu_ticks())
+        if stolen is not None:  # a shared host that steals time slows every figure above
+            print(f"[{suite}] CPU time stolen by the host meanwhile: {stolen:.3g} %", flush=True)

@@ -8,6 +8,7 @@ command with one line that names the path or the value and what to do, never a t
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 
 from vgmr.errors import InputError, in_one_line, read_json
@@ -109,16 +110,21 @@ def _run_stages(config, results: str, stages: list[str]) -> int:
     """Run pipeline stages; a missing or mismatched input stops with the file and the problem.
     When every stage was up to date, nothing is written (a read-only results folder is fine)."""
     from vgmr.data import DataError
+    from vgmr.provenance import cpu_ticks, host, stolen_percent, time_note
     from vgmr.training.pipeline import Pipeline
 
     pipeline = Pipeline(config, results)
     before = _stage_outputs(pipeline.root)
+    print(f"[{config.scale}] on {host()}", flush=True)
     for stage in stages:
         print(f"[{config.scale}] stage {stage}", flush=True)
+        start, ticks = time.perf_counter(), cpu_ticks()
         try:
             pipeline.run(stage)
         except (DataError, FileNotFoundError) as error:
             raise SystemExit(f"vgmr: stage {stage} cannot start: {error}") from None
+        seconds = time.perf_counter() - start
+        print(f"[{config.scale}] stage {stage}: {time_note(seconds, stolen_percent(ticks, cpu_ticks()))}", flush=True)
     record = pipeline.root / "training.json"
     if _stage_outputs(pipeline.root) != before or _recorded_config(record) != config.to_dict():
         record = pipeline.write_record()

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
+import platform
 import subprocess
 import tempfile
 from datetime import datetime, timezone
@@ -58,8 +60,8 @@ def write_json_atomic(path: str | Path, data: Any) -> None:
             raise
 
 
-STAMP_FIELDS = ("git_revision", "written_at")
-"""What `stamp` adds to a record: when and at which revision, not what was measured"""
+STAMP_FIELDS = ("git_revision", "written_at", "host")
+"""What `stamp` adds to a record: when, at which revision and on which CPU, not what was measured"""
 
 
 def write_record_if_changed(path: str | Path, record: dict[str, Any]) -> bool:
@@ -89,8 +91,49 @@ def run_info(config: Any, **extra: Any) -> dict[str, Any]:
 
 
 def stamp() -> dict[str, str]:
-    """The git revision and the time, for a record that carries its own configuration."""
-    return {"git_revision": git_revision(), "written_at": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+    """The git revision, the time and the host, for a record that carries its own configuration."""
+    return {"git_revision": git_revision(), "written_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "host": host()}
+
+
+@functools.cache
+def host() -> str:
+    """The CPU this process runs on and the cores it may use, e.g. "AMD EPYC, 2 cores": what a
+    recorded time was measured on."""
+    model = platform.processor() or platform.machine() or "unknown CPU"
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        model = next(line.split(":", 1)[1].strip() for line in lines if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass  # not Linux: the platform's name for it
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"{' '.join(model.split())}, {cores} cores"
+
+
+def cpu_ticks(stat: Path = Path("/proc/stat")) -> tuple[int, int] | None:
+    """(stolen, all) CPU time of the machine's CPUs since boot, in clock ticks, from the kernel's
+    `stat` file; None where there is none (not Linux)."""
+    try:
+        fields = stat.read_text().splitlines()[0].split()
+    except (OSError, IndexError):
+        return None
+    # cpu user nice system idle iowait irq softirq steal [guest guest_nice]: guest time is inside user
+    ticks = [int(value) for value in fields[1:9]]
+    return ticks[7], sum(ticks)
+
+
+def stolen_percent(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
+    """The share of the CPU time between two `cpu_ticks` readings that a virtual machine's
+    hypervisor ran other machines on instead (its "steal"); None without both readings. A shared
+    host that steals time slows every step beside it, so a recorded time keeps it."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return round(100 * (after[0] - before[0]) / (after[1] - before[1]), 1)
+
+
+def time_note(seconds: float, stolen: float | None) -> str:
+    """A measured time as a log line says it: "2100 s (12 % of the CPU time stolen by the host)"."""
+    return f"{seconds:.0f} s" + ("" if stolen is None else f" ({stolen:.0f} % of the CPU time stolen by the host)")
 
 
 def file_name_time(written_at: str) -> str:

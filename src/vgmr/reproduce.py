@@ -10,10 +10,11 @@ notebook evaluates its methods, resuming finished episodes, and plots). At the e
 episode file of the run is paired with the committed one of the same name
 (`results/<scale>/episodes/`), printed and kept in `committed_comparison.json`.
 
-Each step's wall time is printed and saved as soon as the step ends, in a file of its own
-for each call, `<run>/<scale>/reproduce/<start time>.json`: a call never rewrites an
-earlier call's (or a committed) record, a run that is interrupted and resumed keeps the times
-of every call, and `total_seconds` adds them up per step.
+Each step's wall time, and the share of the CPU time a shared host stole meanwhile, is printed
+and saved as soon as the step ends, in a file of its own for each call, `<run>/<scale>/reproduce/
+<start time>.json`, which names the CPU: a call never rewrites an earlier call's (or a committed)
+record, a run that is interrupted and resumed keeps the times of every call, and
+`total_seconds` adds them up per step.
 """
 
 from __future__ import annotations
@@ -28,26 +29,37 @@ from vgmr.config import load_config
 from vgmr.errors import read_json
 from vgmr.evaluation.run_folder import compare_with_committed, set_aside_stale
 from vgmr.models.store import CheckpointStore
-from vgmr.provenance import file_name_time, stamp, write_json_atomic, write_record_if_changed
+from vgmr.provenance import (
+    cpu_ticks,
+    file_name_time,
+    stamp,
+    stolen_percent,
+    time_note,
+    write_json_atomic,
+    write_record_if_changed,
+)
 from vgmr.training.pipeline import Pipeline
 
 
 class StepTimes:
-    """The wall time of every step of this call, in `folder`/<start time>.json."""
+    """The wall time of every step of this call, and the share of the CPU time the host stole
+    meanwhile (`provenance.stolen_percent`; None off Linux), in `folder`/<start time>.json."""
 
     def __init__(self, folder: Path, scale: str):
         self.scale = scale
         started = stamp()
-        self.call = {"git_revision": started["git_revision"], "started_at": started["written_at"], "seconds": {}}
+        self.call = {"git_revision": started["git_revision"], "started_at": started["written_at"],
+                     "host": started["host"], "seconds": {}, "stolen_percent": {}}
         self.path = Path(folder) / f"{file_name_time(started['written_at'])}.json"
 
     @contextmanager
     def measure(self, step: str):
-        start = time.perf_counter()
+        start, ticks = time.perf_counter(), cpu_ticks()
         yield
-        seconds = round(time.perf_counter() - start, 1)
-        print(f"[reproduce {self.scale}] {step}: {seconds:.0f} s", flush=True)
+        seconds, stolen = round(time.perf_counter() - start, 1), stolen_percent(ticks, cpu_ticks())
+        print(f"[reproduce {self.scale}] {step}: {time_note(seconds, stolen)}", flush=True)
         self.call["seconds"][step] = seconds
+        self.call["stolen_percent"][step] = stolen
         write_json_atomic(self.path, self.call)
 
 
