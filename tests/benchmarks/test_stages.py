@@ -29,3 +29,14 @@ def test_pretraining_batches_are_read_from_stored_expert_episodes_of_both_kinds(
         tokens, unit = rows[prefix + "tokens a sequence"]
         assert unit == "tokens" and tokens > image_tokens  # both images and a prompt
         assert all(rows[prefix + part][0] > 0 for part in ("read a batch", "build the batch", "training step"))
+
+
+def test_the_bfloat16_lever_runs_the_same_loss_under_autocast():
+    import torch
+
+    from vgmr.benchmarks.stages import _in_bfloat16
+
+    layer = torch.nn.Linear(4, 4)
+    loss = lambda: layer(torch.ones(2, 4)).sum()  # noqa: E731
+    assert loss().dtype == torch.float32 and _in_bfloat16(loss)().dtype == torch.bfloat16
+    assert torch.allclose(_in_bfloat16(loss)().float(), loss(), rtol=0.02)

@@ -3,12 +3,14 @@
 A step is the forward pass, the backward pass and an AdamW step on a batch of the stage's
 `batch_size`, on random inputs of the stage's shapes (the time does not depend on the values).
 Beside the VLM's step: building its batch (tokenising the prompts, the image processor) and the
-vision tower's share (its forward and backward alone). Beside the validity model's: reading a
-batch of its stored rows back (noisy expert episodes rendered and written as a parquet shard
-first, then decoded row by row as training reads them, with the rules' verdicts). Where `results/default/training.json`
-records a finished training of the stage, its rows and epochs at this step time give the
-stage's projected training time alone, against the seconds it recorded (validation passes and
-data loading not counted in the projection).
+vision tower's share (its forward and backward alone). Beside pre-training's and the dynamics'
+steps: the same step under bfloat16 autocast, a lever only CPUs with bfloat16 matrix units gain
+from. Beside the validity model's: reading a batch of its stored rows back (noisy expert episodes
+rendered and written as a parquet shard first, then decoded row by row as training reads them,
+with the rules' verdicts). Where `results/default/training.json` records a finished training of
+the stage, its rows and epochs at this step time give the stage's projected training time alone,
+against the seconds it recorded (validation passes and data loading not counted in the
+projection).
 
 The VLM steps above use short propose examples. Pre-training's own batches are timed too: expert
 episodes of a few train boards, stored as the demos stage stores them and read back, as propose
@@ -52,6 +54,15 @@ def _timed_step(parameters, loss: Callable[[], torch.Tensor], lr: float, repeats
         optimizer.step()
 
     return median_seconds(step, repeats)
+
+
+def _in_bfloat16(loss: Callable[[], torch.Tensor]) -> Callable[[], torch.Tensor]:
+    """`loss` under CPU autocast to bfloat16: a lever for the CPUs whose matrix units take bfloat16
+    (AVX-512 BF16, AMX); elsewhere it emulates them and is slower. No stage trains this way yet."""
+    def autocast_loss() -> torch.Tensor:
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            return loss()
+    return autocast_loss
 
 
 def _images(config: Config, count: int, seed: int) -> np.ndarray:
@@ -115,6 +126,8 @@ def stage_steps(config: Config, repeats: int = 5) -> dict[str, float]:
             lambda: policy.build_inputs(contexts, ["pick up blue"] * len(contexts)), repeats)
         batch = policy.build_inputs(contexts, ["pick up blue"] * len(contexts))
         seconds[stage] = _timed_step(policy.model.parameters(), lambda: policy.loss(batch), train.lr, repeats)
+    seconds["pretrain: in bfloat16 autocast"] = _timed_step(
+        policy.model.parameters(), _in_bfloat16(lambda: policy.loss(batch)), config.train_policy.lr, repeats)
     tower, pixels = policy.vision_tower, batch["pixel_values"]  # (2B, 3, S, S): every image of the last batch
     seconds["posttrain: vision tower alone"] = _timed_step(
         tower.parameters(), lambda: tower(pixel_values=pixels).last_hidden_state.mean(), config.train_posttrain.lr,
@@ -136,8 +149,13 @@ def stage_steps(config: Config, repeats: int = 5) -> dict[str, float]:
     n = config.train_dynamics.batch_size
     dynamics, images = DiffusionDynamics(config.dynamics, seed=config.seed), _images(config, 2 * n, 4)
     noise = torch.Generator().manual_seed(config.seed)
-    seconds["dynamics"] = _timed_step(dynamics.unet.parameters(), lambda: dynamics.loss(
-        images[:n], ["insert red"] * n, images[n:], generator=noise), config.train_dynamics.lr, repeats)
+
+    def dynamics_loss() -> torch.Tensor:
+        return dynamics.loss(images[:n], ["insert red"] * n, images[n:], generator=noise)
+
+    seconds["dynamics"] = _timed_step(dynamics.unet.parameters(), dynamics_loss, config.train_dynamics.lr, repeats)
+    seconds["dynamics: in bfloat16 autocast"] = _timed_step(
+        dynamics.unet.parameters(), _in_bfloat16(dynamics_loss), config.train_dynamics.lr, repeats)
 
     n = config.train_validity.batch_size
     rows = _stored_board_rows(config, n)
