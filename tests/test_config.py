@@ -107,7 +107,7 @@ def _nested(key, value):
 # `test_every_field_has_a_bound_or_is_free`, one without a case here the test below.
 TRAIN_OUT_OF_RANGE = {"batch_size": 0, "lr": 0.0, "weight_decay": -0.1, "schedule": "linear", "warmup_steps": -1,
                       "max_epochs": 0, "patience": 0, "val_fraction": 1.0, "max_minutes": -1.0,
-                      "checkpoint_every": -1}
+                      "checkpoint_every": -1, "precision": "float16"}
 OUT_OF_RANGE = {
     "scale": "huge", "seed": -1,
     "env.level": "easy", "env.image_size": 8, "env.failure_rate": 1.0, "env.max_steps": 0,
@@ -171,3 +171,12 @@ def test_the_hand_rule_is_inert_without_the_trigger_or_without_the_memory():
     for change in ({"use_trigger": False}, {"avoid_refused": False, "replay_observed": False}):
         assert dataclasses.replace(planner, **change).inert_fields() == ("never_confident_when_refused_or_tried",)
     assert dataclasses.replace(planner, avoid_refused=False).inert_fields() == ()  # the replay alone is a memory
+
+
+def test_a_training_field_added_since_leaves_the_fingerprint_alone_at_the_value_it_was_added_with():
+    from vgmr.config import train_fields
+
+    assert "precision" not in train_fields(load_config("smoke"), "train_critic")  # as before the field existed
+    bfloat16 = load_config("smoke", train_critic__precision="bfloat16")
+    assert train_fields(bfloat16, "train_critic")["precision"] == "bfloat16"
+    assert train_fields(load_config("smoke"), "train_critic")["lr"] == load_config("smoke").train_critic.lr

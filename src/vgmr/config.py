@@ -19,7 +19,7 @@ import json
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from vgmr.config_checks import field_types, validate
+from vgmr.config_checks import TRAIN_SECTIONS, field_types, validate
 from vgmr.typed import typed
 
 
@@ -365,6 +365,10 @@ class TrainConfig:
     finishes (0: none). The presets leave it off: a time cap trains a different model on a faster or busier machine"""
     checkpoint_every: int = 0
     """optimiser steps between mid-epoch checkpoints (0: at epoch ends only)"""
+    precision: str = "float32"
+    """the precision of training's forward passes: "bfloat16" runs them under `torch.autocast` (the weights, their
+    gradients and the optimizer stay float32); faster on CPUs with bfloat16 matrix units (AVX-512 BF16, AMX),
+    slower on those without (`vgmr bench stages` times both)"""
 
 
 @dataclass
@@ -418,7 +422,8 @@ class Config:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
 
-ADDED_FIELDS: dict[str, Any] = {"data.n_validity_configs": 2, "validity.insert_threshold": 0.0}
+ADDED_FIELDS: dict[str, Any] = {"data.n_validity_configs": 2, "validity.insert_threshold": 0.0,
+                                **{f"{section}.precision": "float32" for section in TRAIN_SECTIONS}}
 """fields added after records were written (models trained, episodes run), with the value those records were made
 with: a record that lacks one was made with that value"""
 
@@ -552,6 +557,15 @@ def _set(config: Config, key: str, value: Any) -> None:
 
 def _sections() -> list[str]:
     return [f.name for f in dataclasses.fields(Config) if f.name not in ("scale", "seed")]
+
+
+def train_fields(config: Config, section: str) -> dict[str, Any]:
+    """The fields of the training section `section` ("train_policy", ...) as a stage's fingerprint
+    hashes them: a field added since (`ADDED_FIELDS`) left out while it holds the value it was
+    added with, so that what was trained before it existed stays up to date."""
+    values = dataclasses.asdict(getattr(config, section))
+    return {name: value for name, value in values.items()
+            if f"{section}.{name}" not in ADDED_FIELDS or ADDED_FIELDS[f"{section}.{name}"] != value}
 
 
 def training_fields(section: Any) -> dict[str, Any]:

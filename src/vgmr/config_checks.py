@@ -22,6 +22,7 @@ SCHEDULES = ("constant", "cosine")
 AGGREGATIONS = ("decode", "best_of_n", "majority")
 VALUES = ("critic", "oracle")
 DTYPES = ("float32", "bfloat16", "float16")
+TRAINING_PRECISIONS = ("float32", "bfloat16")
 PREDICTION_TYPES = ("epsilon", "v_prediction", "sample", "change")
 DESCRIBE_SOURCES = ("demos", "perception")
 TRIGGER_INPUTS = ("hidden", "confidence", "hidden+confidence")
@@ -63,6 +64,7 @@ TRAIN_BOUNDS: dict[str, Bound] = {
     "batch_size": POSITIVE, "lr": ABOVE_ZERO, "weight_decay": NON_NEGATIVE, "schedule": _one_of(SCHEDULES),
     "warmup_steps": NON_NEGATIVE, "max_epochs": POSITIVE, "patience": POSITIVE,
     "val_fraction": _rate(low_open=True, high_open=True), "max_minutes": NON_NEGATIVE, "checkpoint_every": NON_NEGATIVE,
+    "precision": _one_of(TRAINING_PRECISIONS),
 }
 
 BOUNDS: dict[str, Bound] = {

@@ -50,6 +50,21 @@ def test_a_record_made_before_a_field_was_added_was_made_with_its_added_value(tm
         assert stage_status(store)["validity"] == expected
 
 
+def test_a_stage_trained_before_its_training_section_gained_a_field_was_trained_with_its_added_value(tmp_path):
+    older = load_config("smoke").to_dict()
+    del older["train_critic"]["precision"]  # critics trained before training had a precision
+    assert ADDED_FIELDS["train_critic.precision"] == "float32"
+    for precision, expected in (("float32", "current"), ("bfloat16", "stale: config train_critic changed")):
+        config = load_config("smoke", train_critic__precision=precision)
+        store = CheckpointStore(config, tmp_path / precision, shipped=tmp_path / "shipped")
+        for stage in ("vision", "pretrain"):
+            _finished(store, stage, config)
+        out = store.trained_dir("critic")
+        out.mkdir(parents=True)
+        (out / "done.json").write_text(json.dumps({"fingerprint": "critic", "config": older}))
+        assert stage_status(store)["critic"] == expected
+
+
 def test_an_episode_record_made_before_a_field_was_added_was_made_with_its_added_value():
     now = {"config": {"validity": {"threshold": 0.8, "insert_threshold": 0.0}}}
     older = {"config": {"validity": {"threshold": 0.8}}}  # gated runs made before the perception head could decide

@@ -1,5 +1,6 @@
 import csv
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -77,6 +78,21 @@ def test_fit_learns_writes_metrics_and_skips_when_up_to_date(tmp_path):
     assert done["git_revision"] and done["result"]["epochs"] == 6
     again = train(Regressor(), tmp_path / "stage")
     assert again.stopped == "up to date" and again.best_val_loss == result.best_val_loss
+
+
+def test_bfloat16_training_runs_the_forward_passes_in_bfloat16_and_keeps_float32_weights(tmp_path):
+    seen = []
+    torch.manual_seed(0)
+    model = Regressor()
+    model.linear.register_forward_hook(lambda module, inputs, output: seen.append(output.dtype))
+    config = TrainConfig(batch_size=16, lr=0.2, max_epochs=6, patience=100, precision="bfloat16")
+    result = train(model, tmp_path / "stage", config=config)
+    assert set(seen) == {torch.bfloat16}  # training and validation alike
+    assert model.linear.weight.dtype == torch.float32
+    torch.manual_seed(0)
+    in_float32 = train(Regressor(), tmp_path / "float32", config=replace(config, precision="float32"))
+    assert result.best_val_loss < 0.05 and result.best_val_loss != in_float32.best_val_loss  # it learns, otherwise
+    assert json.loads((tmp_path / "stage" / "done.json").read_text())["train"]["precision"] == "bfloat16"
 
 
 class Interrupt(Exception):

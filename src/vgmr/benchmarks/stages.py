@@ -4,13 +4,13 @@ A step is the forward pass, the backward pass and an AdamW step on a batch of th
 `batch_size`, on random inputs of the stage's shapes (the time does not depend on the values).
 Beside the VLM's step: building its batch (tokenising the prompts, the image processor) and the
 vision tower's share (its forward and backward alone). Beside pre-training's and the dynamics'
-steps: the same step under bfloat16 autocast, a lever only CPUs with bfloat16 matrix units gain
-from. Beside the validity model's: reading a batch of its stored rows back (noisy expert episodes
-rendered and written as a parquet shard first, then decoded row by row as training reads them,
-with the rules' verdicts). Where `results/default/training.json` records a finished training of
-the stage, its rows and epochs at this step time give the stage's projected training time alone,
-against the seconds it recorded (validation passes and data loading not counted in the
-projection).
+steps: the same step in bfloat16 (`train_*.precision`), a lever only CPUs with bfloat16 matrix
+units gain from. Beside the validity model's: reading a batch of its stored rows back (noisy
+expert episodes rendered and written as a parquet shard first, then decoded row by row as
+training reads them, with the rules' verdicts). Where `results/default/training.json` records a
+finished training of the stage, its rows and epochs at this step time give the stage's projected
+training time alone, against the seconds it recorded (validation passes and data loading not
+counted in the projection).
 
 The VLM steps above use short propose examples. Pre-training's own batches are timed too: expert
 episodes of a few train boards, stored as the demos stage stores them and read back, as propose
@@ -31,7 +31,7 @@ import torch
 from torch.utils.data import Dataset
 
 from vgmr.benchmarks.models import median_seconds, random_contexts
-from vgmr.config import Config, load_config
+from vgmr.config import Config, TrainConfig, load_config
 from vgmr.data import collect_demos
 from vgmr.data.io import ImageDataset, write_shard
 from vgmr.data.validity import board_rows
@@ -39,6 +39,7 @@ from vgmr.env import AssemblyEnv, generate_task
 from vgmr.models import ACTIONS, Critic, DiffusionDynamics, ValidityModel, VLMPolicy
 from vgmr.seeds import load_seeds
 from vgmr.training.components import VALIDITY_COLUMNS, validity_batch
+from vgmr.training.loop import in_precision
 from vgmr.training.policy import PolicyExamples, SceneExamples
 from vgmr.training.vision import PerceptionObjective
 
@@ -57,10 +58,12 @@ def _timed_step(parameters, loss: Callable[[], torch.Tensor], lr: float, repeats
 
 
 def _in_bfloat16(loss: Callable[[], torch.Tensor]) -> Callable[[], torch.Tensor]:
-    """`loss` under CPU autocast to bfloat16: a lever for the CPUs whose matrix units take bfloat16
-    (AVX-512 BF16, AMX); elsewhere it emulates them and is slower. No stage trains this way yet."""
+    """`loss` as a stage trained with `precision = "bfloat16"` computes it: a lever for the CPUs whose
+    matrix units take bfloat16 (AVX-512 BF16, AMX); elsewhere they are emulated, and slower."""
+    bfloat16 = TrainConfig(precision="bfloat16")
+
     def autocast_loss() -> torch.Tensor:
-        with torch.autocast("cpu", dtype=torch.bfloat16):
+        with in_precision(bfloat16, torch.device("cpu")):
             return loss()
     return autocast_loss
 

@@ -51,13 +51,15 @@ STAGE_INPUTS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
 
 def _reads(config: dict[str, Any], name: str) -> Any:
     """What a stage reads of `name` ("section" or "section.field"): a model section without
-    its inference fields, which change how a model is used and not its weights."""
+    its inference fields, which change how a model is used and not its weights. A field added
+    since `config` was recorded reads as the value it was recorded with (`ADDED_FIELDS`)."""
     section, _, field = name.partition(".")
     values = config.get(section)
     if not isinstance(values, dict) or field:
         return values.get(field, ADDED_FIELDS.get(name)) if isinstance(values, dict) else values
     skip = getattr(SECTION_CLASSES.get(section), "INFERENCE_FIELDS", ())
-    return {key: value for key, value in values.items() if key not in skip}
+    added = {key.partition(".")[2]: value for key, value in ADDED_FIELDS.items() if key.startswith(f"{section}.")}
+    return {key: value for key, value in {**added, **values}.items() if key not in skip}
 
 
 SECTION_CLASSES = {f.name: f.default_factory for f in dataclasses.fields(Config)

@@ -116,7 +116,8 @@ def fit(
         epoch = progress["epoch"]
         train_loss = _train_epoch(accelerator, model, optimizer, scheduler, dataset, train_idx, config, collate_fn,
                                   seed, out, progress, start)
-        val_loss = evaluate_loss(model, val_loader)
+        with in_precision(config, accelerator.device):
+            val_loss = evaluate_loss(model, val_loader)
         improved = val_loss < progress["best"]
         if improved:
             progress["best"] = val_loss
@@ -172,7 +173,8 @@ def _train_epoch(accelerator, model, optimizer, scheduler, dataset, train_idx, c
     bar = tqdm(batches, desc=f"{out.name} epoch {progress['epoch'] + 1}", total=len(loader), initial=skipped,
                disable=not accelerator.is_local_main_process, leave=False)
     for batch in bar:
-        loss = model(batch)
+        with in_precision(config, accelerator.device):
+            loss = model(batch)
         accelerator.backward(loss)
         optimizer.step()
         scheduler.step()
@@ -193,6 +195,12 @@ def _over_budget(config: TrainConfig, seconds: float) -> bool:
 
 
 @torch.no_grad()
+def in_precision(config: TrainConfig, device: torch.device) -> torch.autocast:
+    """The context training's forward passes run in: autocast to bfloat16 when `config.precision` says
+    so (the backward pass follows the forward's types), else a context that changes nothing."""
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.precision == "bfloat16")
+
+
 def evaluate_loss(model: torch.nn.Module, loader) -> float:
     """Mean per-example loss of `model` over `loader`."""
     model.eval()

@@ -26,13 +26,13 @@ import hashlib
 import json
 import time
 from collections.abc import Callable, Collection
-from dataclasses import asdict, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import ContextManager
 
 from torch.utils.data import ConcatDataset, Dataset
 
-from vgmr.config import Config, training_fields
+from vgmr.config import Config, train_fields, training_fields
 from vgmr.data import DataError, check_params, collect_demos, collect_rollouts, load_manifest
 from vgmr.data.rollouts import PolicyCandidates
 from vgmr.data.validity import collect_boards
@@ -174,7 +174,7 @@ class Pipeline:
         if not self.uses_vision_stage():
             return
         self.collect_perception()
-        key = fingerprint("vision", training_fields(cfg.vlm), asdict(cfg.train_vision), cfg.seed,
+        key = fingerprint("vision", training_fields(cfg.vlm), train_fields(cfg, "train_vision"), cfg.seed,
                           self._data_fingerprint("perception"))
         train_vision(VLMPolicy(cfg.vlm, seed=cfg.seed), self.data_dir("perception") / "demos", cfg.train_vision,
                      self.checkpoint("vision"), key, seed=cfg.seed, run_config=cfg)
@@ -207,7 +207,7 @@ class Pipeline:
         inputs = [self._data_fingerprint("demos"), *self._describe_inputs()]
         if self.uses_vision_stage():  # only then: checkpoints pre-trained without one stay up to date
             inputs.append(self.model_fingerprint("vision"))
-        key = fingerprint("pretrain", training_fields(cfg.vlm), asdict(cfg.train_policy), cfg.seed,
+        key = fingerprint("pretrain", training_fields(cfg.vlm), train_fields(cfg, "train_policy"), cfg.seed,
                           cfg.data.describe_rate, *inputs)
         policy = VLMPolicy(cfg.vlm, seed=cfg.seed)
         if self.uses_vision_stage():
@@ -247,9 +247,10 @@ class Pipeline:
         """One round of post-training from the pre-trained weights on D ∪ D_1 (eq. 1), D subsampled
         to its share `data.replay_rate`."""
         cfg, rollouts = self.config, self.data_dir("rollouts")
-        key = fingerprint(name, training_fields(cfg.vlm), asdict(cfg.train_posttrain), cfg.seed, cfg.data.describe_rate,
-                          cfg.data.replay_rate, self._data_fingerprint("demos"), self._data_fingerprint("rollouts"),
-                          self.model_fingerprint("pretrain"), *self._describe_inputs())
+        key = fingerprint(name, training_fields(cfg.vlm), train_fields(cfg, "train_posttrain"), cfg.seed,
+                          cfg.data.describe_rate, cfg.data.replay_rate, self._data_fingerprint("demos"),
+                          self._data_fingerprint("rollouts"), self.model_fingerprint("pretrain"),
+                          *self._describe_inputs())
         replayed = seeded_share(self.pretraining_examples(), cfg.data.replay_rate, seed=cfg.seed)
         dataset = ConcatDataset([replayed, examples([(rollouts / "propose", "propose"),
                                                      (rollouts / reflect_kind, reflect_kind)])])
@@ -264,7 +265,7 @@ class Pipeline:
 
     def _critic(self) -> None:
         cfg = self.config
-        key = fingerprint("critic", training_fields(cfg.critic), asdict(cfg.train_critic), cfg.seed,
+        key = fingerprint("critic", training_fields(cfg.critic), train_fields(cfg, "train_critic"), cfg.seed,
                           self._data_fingerprint("demos"), self._data_fingerprint("rollouts"))
         sources = [self.data_dir("demos") / "critic", self.data_dir("rollouts") / "critic"]
         components.train_critic(Critic(cfg.critic, seed=cfg.seed), sources, cfg.train_critic,
@@ -272,7 +273,7 @@ class Pipeline:
 
     def _trigger(self) -> None:
         cfg = self.config
-        key = fingerprint("trigger", training_fields(cfg.trigger), asdict(cfg.train_trigger), cfg.seed,
+        key = fingerprint("trigger", training_fields(cfg.trigger), train_fields(cfg, "train_trigger"), cfg.seed,
                           self.trigger_data_params())
         out = self.checkpoint("trigger")
         if is_up_to_date(out, key):
@@ -310,7 +311,7 @@ class Pipeline:
 
     def _dynamics(self) -> None:
         cfg = self.config
-        key = fingerprint("dynamics", training_fields(cfg.dynamics), asdict(cfg.train_dynamics), cfg.seed,
+        key = fingerprint("dynamics", training_fields(cfg.dynamics), train_fields(cfg, "train_dynamics"), cfg.seed,
                           self._data_fingerprint("demos"), self._data_fingerprint("rollouts"))
         sources = [self.data_dir("demos") / "dynamics", self.data_dir("rollouts") / "dynamics"]
         # float32 weights to train; `dynamics.dtype` is the precision it samples in (load_dynamics)
@@ -321,7 +322,7 @@ class Pipeline:
     def _validity(self) -> None:
         cfg = self.config
         self.collect_validity()
-        key = fingerprint("validity", training_fields(cfg.validity), asdict(cfg.train_validity), cfg.seed,
+        key = fingerprint("validity", training_fields(cfg.validity), train_fields(cfg, "train_validity"), cfg.seed,
                           self._data_fingerprint("validity"))
         components.train_validity(ValidityModel(cfg.validity, seed=cfg.seed), [self.data_dir("validity") / "boards"],
                                   cfg.train_validity, self.checkpoint("validity"), key, seed=cfg.seed, run_config=cfg)
