@@ -80,6 +80,15 @@ def test_fit_learns_writes_metrics_and_skips_when_up_to_date(tmp_path):
     assert again.stopped == "up to date" and again.best_val_loss == result.best_val_loss
 
 
+def test_validation_builds_no_autograd_graph(tmp_path):
+    grad_enabled = []
+    model = Regressor()
+    model.linear.register_forward_hook(lambda module, inputs, output: grad_enabled.append(torch.is_grad_enabled()))
+    train(model, tmp_path / "stage", config=TrainConfig(batch_size=16, lr=0.2, max_epochs=1))
+    steps = (len(make_data()) - 10) // 16  # the validation split holds 10 of the 96 rows: one batch
+    assert grad_enabled == [True] * steps + [False]
+
+
 def test_bfloat16_training_runs_the_forward_passes_in_bfloat16_and_keeps_float32_weights(tmp_path):
     seen = []
     torch.manual_seed(0)

@@ -194,13 +194,13 @@ def _over_budget(config: TrainConfig, seconds: float) -> bool:
     return bool(config.max_minutes) and seconds > 60 * config.max_minutes
 
 
-@torch.no_grad()
 def in_precision(config: TrainConfig, device: torch.device) -> torch.autocast:
     """The context training's forward passes run in: autocast to bfloat16 when `config.precision` says
     so (the backward pass follows the forward's types), else a context that changes nothing."""
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.precision == "bfloat16")
 
 
+@torch.no_grad()
 def evaluate_loss(model: torch.nn.Module, loader) -> float:
     """Mean per-example loss of `model` over `loader`."""
     model.eval()
