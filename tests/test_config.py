@@ -174,9 +174,9 @@ def test_the_hand_rule_is_inert_without_the_trigger_or_without_the_memory():
 
 
 def test_a_training_field_added_since_leaves_the_fingerprint_alone_at_the_value_it_was_added_with():
-    from vgmr.config import train_fields
+    from vgmr.config import train_section_fields
 
-    assert "precision" not in train_fields(load_config("smoke"), "train_critic")  # as before the field existed
+    assert "precision" not in train_section_fields(load_config("smoke"), "train_critic")  # as before the field existed
     bfloat16 = load_config("smoke", train_critic__precision="bfloat16")
-    assert train_fields(bfloat16, "train_critic")["precision"] == "bfloat16"
-    assert train_fields(load_config("smoke"), "train_critic")["lr"] == load_config("smoke").train_critic.lr
+    assert train_section_fields(bfloat16, "train_critic")["precision"] == "bfloat16"
+    assert train_section_fields(load_config("smoke"), "train_critic")["lr"] == load_config("smoke").train_critic.lr

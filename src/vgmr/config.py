@@ -559,7 +559,7 @@ def _sections() -> list[str]:
     return [f.name for f in dataclasses.fields(Config) if f.name not in ("scale", "seed")]
 
 
-def train_fields(config: Config, section: str) -> dict[str, Any]:
+def train_section_fields(config: Config, section: str) -> dict[str, Any]:
     """The fields of the training section `section` ("train_policy", ...) as a stage's fingerprint
     hashes them: a field added since (`ADDED_FIELDS`) left out while it holds the value it was
     added with, so that what was trained before it existed stays up to date."""

@@ -32,7 +32,7 @@ from typing import ContextManager
 
 from torch.utils.data import ConcatDataset, Dataset
 
-from vgmr.config import Config, train_fields, training_fields
+from vgmr.config import Config, train_section_fields, training_fields
 from vgmr.data import DataError, check_params, collect_demos, collect_rollouts, load_manifest
 from vgmr.data.rollouts import PolicyCandidates
 from vgmr.data.validity import collect_boards
@@ -75,6 +75,11 @@ class Pipeline:
     def checkpoint(self, name: str) -> Path:
         """Where stage `name` trains (`self.store` finds the finished model, trained or shipped)."""
         return self.store.trained_dir(name)
+
+    def _settings(self, model: str, train: str) -> tuple[dict, dict]:
+        """What a stage's fingerprint hashes of the config: the `model` section's training fields
+        and the `train` section's."""
+        return training_fields(getattr(self.config, model)), train_section_fields(self.config, train)
 
     def _data_fingerprint(self, name: str) -> str:
         stage = self.data_dir(name)
@@ -174,7 +179,7 @@ class Pipeline:
         if not self.uses_vision_stage():
             return
         self.collect_perception()
-        key = fingerprint("vision", training_fields(cfg.vlm), train_fields(cfg, "train_vision"), cfg.seed,
+        key = fingerprint("vision", *self._settings("vlm", "train_vision"), cfg.seed,
                           self._data_fingerprint("perception"))
         train_vision(VLMPolicy(cfg.vlm, seed=cfg.seed), self.data_dir("perception") / "demos", cfg.train_vision,
                      self.checkpoint("vision"), key, seed=cfg.seed, run_config=cfg)
@@ -207,7 +212,7 @@ class Pipeline:
         inputs = [self._data_fingerprint("demos"), *self._describe_inputs()]
         if self.uses_vision_stage():  # only then: checkpoints pre-trained without one stay up to date
             inputs.append(self.model_fingerprint("vision"))
-        key = fingerprint("pretrain", training_fields(cfg.vlm), train_fields(cfg, "train_policy"), cfg.seed,
+        key = fingerprint("pretrain", *self._settings("vlm", "train_policy"), cfg.seed,
                           cfg.data.describe_rate, *inputs)
         policy = VLMPolicy(cfg.vlm, seed=cfg.seed)
         if self.uses_vision_stage():
@@ -247,7 +252,7 @@ class Pipeline:
         """One round of post-training from the pre-trained weights on D ∪ D_1 (eq. 1), D subsampled
         to its share `data.replay_rate`."""
         cfg, rollouts = self.config, self.data_dir("rollouts")
-        key = fingerprint(name, training_fields(cfg.vlm), train_fields(cfg, "train_posttrain"), cfg.seed,
+        key = fingerprint(name, *self._settings("vlm", "train_posttrain"), cfg.seed,
                           cfg.data.describe_rate, cfg.data.replay_rate, self._data_fingerprint("demos"),
                           self._data_fingerprint("rollouts"), self.model_fingerprint("pretrain"),
                           *self._describe_inputs())
@@ -265,7 +270,7 @@ class Pipeline:
 
     def _critic(self) -> None:
         cfg = self.config
-        key = fingerprint("critic", training_fields(cfg.critic), train_fields(cfg, "train_critic"), cfg.seed,
+        key = fingerprint("critic", *self._settings("critic", "train_critic"), cfg.seed,
                           self._data_fingerprint("demos"), self._data_fingerprint("rollouts"))
         sources = [self.data_dir("demos") / "critic", self.data_dir("rollouts") / "critic"]
         components.train_critic(Critic(cfg.critic, seed=cfg.seed), sources, cfg.train_critic,
@@ -273,7 +278,7 @@ class Pipeline:
 
     def _trigger(self) -> None:
         cfg = self.config
-        key = fingerprint("trigger", training_fields(cfg.trigger), train_fields(cfg, "train_trigger"), cfg.seed,
+        key = fingerprint("trigger", *self._settings("trigger", "train_trigger"), cfg.seed,
                           self.trigger_data_params())
         out = self.checkpoint("trigger")
         if is_up_to_date(out, key):
@@ -311,7 +316,7 @@ class Pipeline:
 
     def _dynamics(self) -> None:
         cfg = self.config
-        key = fingerprint("dynamics", training_fields(cfg.dynamics), train_fields(cfg, "train_dynamics"), cfg.seed,
+        key = fingerprint("dynamics", *self._settings("dynamics", "train_dynamics"), cfg.seed,
                           self._data_fingerprint("demos"), self._data_fingerprint("rollouts"))
         sources = [self.data_dir("demos") / "dynamics", self.data_dir("rollouts") / "dynamics"]
         # float32 weights to train; `dynamics.dtype` is the precision it samples in (load_dynamics)
@@ -322,7 +327,7 @@ class Pipeline:
     def _validity(self) -> None:
         cfg = self.config
         self.collect_validity()
-        key = fingerprint("validity", training_fields(cfg.validity), train_fields(cfg, "train_validity"), cfg.seed,
+        key = fingerprint("validity", *self._settings("validity", "train_validity"), cfg.seed,
                           self._data_fingerprint("validity"))
         components.train_validity(ValidityModel(cfg.validity, seed=cfg.seed), [self.data_dir("validity") / "boards"],
                                   cfg.train_validity, self.checkpoint("validity"), key, seed=cfg.seed, run_config=cfg)
