@@ -8,7 +8,7 @@ from datetime import datetime, timezone
 
 import pytest
 
-from vgmr import notebooks, reproduce
+from vgmr import notebooks, provenance, reproduce
 from vgmr.agents.catalogue import agent_record
 from vgmr.config import load_config
 from vgmr.evaluation import experiments
@@ -22,12 +22,12 @@ from vgmr.training.pipeline import Pipeline
 
 def test_step_times_survive_an_interruption_and_add_up_over_calls(tmp_path, monkeypatch):
     clock = itertools.count(step=5.0)  # every reading 5 s after the last: each step "takes" 5 s
-    monkeypatch.setattr(reproduce.time, "perf_counter", lambda: next(clock))
+    monkeypatch.setattr(provenance.time, "perf_counter", lambda: next(clock))
     stamps = iter(["2026-01-01T00:00:00+00:00", "2026-01-01T01:00:00+00:00"])
     monkeypatch.setattr(reproduce, "stamp",
                         lambda: {"git_revision": "abc", "written_at": next(stamps), "host": "a CPU, 2 cores"})
     ticks = itertools.count(step=100)  # every reading 100 ticks after the last
-    monkeypatch.setattr(reproduce, "cpu_ticks", lambda: (next(ticks) // 10, next(ticks)))
+    monkeypatch.setattr(provenance, "cpu_ticks", lambda: (next(ticks) // 10, next(ticks)))
     first = StepTimes(tmp_path, "smoke")
     with first.measure("demos"):
         pass

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import importlib
 
-from vgmr.provenance import cpu_ticks, host, stolen_percent
+from vgmr.provenance import host, measured
 
 SUITES = ("env", "models", "planner", "training", "stages")
 
@@ -23,9 +23,8 @@ def run_suites(suites: list[str] | tuple[str, ...] = SUITES) -> None:
                 raise
             print(f"[{suite}] not built yet")
             continue
-        ticks = cpu_ticks()
-        for name, value, unit in module.run():
-            print(f"[{suite}] {name}: {value:.3g} {unit}", flush=True)
-        stolen = stolen_percent(ticks, cpu_ticks())
-        if stolen is not None:  # a shared host that steals time slows every figure above
-            print(f"[{suite}] CPU time stolen by the host meanwhile: {stolen:.3g} %", flush=True)
+        with measured() as took:
+            for name, value, unit in module.run():
+                print(f"[{suite}] {name}: {value:.3g} {unit}", flush=True)
+        if took.stolen_percent is not None:  # a shared host that steals time slows every figure above
+            print(f"[{suite}] CPU time stolen by the host meanwhile: {took.stolen_percent:.3g} %", flush=True)

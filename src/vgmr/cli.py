@@ -8,7 +8,6 @@ command with one line that names the path or the value and what to do, never a t
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 from vgmr.errors import InputError, in_one_line, read_json
@@ -110,7 +109,7 @@ def _run_stages(config, results: str, stages: list[str]) -> int:
     """Run pipeline stages; a missing or mismatched input stops with the file and the problem.
     When every stage was up to date, nothing is written (a read-only results folder is fine)."""
     from vgmr.data import DataError
-    from vgmr.provenance import cpu_ticks, host, stolen_percent, time_note
+    from vgmr.provenance import host, measured
     from vgmr.training.pipeline import Pipeline
 
     pipeline = Pipeline(config, results)
@@ -118,13 +117,12 @@ def _run_stages(config, results: str, stages: list[str]) -> int:
     print(f"[{config.scale}] on {host()}", flush=True)
     for stage in stages:
         print(f"[{config.scale}] stage {stage}", flush=True)
-        start, ticks = time.perf_counter(), cpu_ticks()
         try:
-            pipeline.run(stage)
+            with measured() as took:
+                pipeline.run(stage)
         except (DataError, FileNotFoundError) as error:
             raise SystemExit(f"vgmr: stage {stage} cannot start: {error}") from None
-        seconds = time.perf_counter() - start
-        print(f"[{config.scale}] stage {stage}: {time_note(seconds, stolen_percent(ticks, cpu_ticks()))}", flush=True)
+        print(f"[{config.scale}] stage {stage}: {took}", flush=True)
     record = pipeline.root / "training.json"
     if _stage_outputs(pipeline.root) != before or _recorded_config(record) != config.to_dict():
         record = pipeline.write_record()

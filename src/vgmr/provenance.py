@@ -8,6 +8,10 @@ import os
 import platform
 import subprocess
 import tempfile
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -134,6 +138,27 @@ def stolen_percent(before: tuple[int, int] | None, after: tuple[int, int] | None
 def time_note(seconds: float, stolen: float | None) -> str:
     """A measured time as a log line says it: "2100 s (12 % of the CPU time stolen by the host)"."""
     return f"{seconds:.0f} s" + ("" if stolen is None else f" ({stolen:.0f} % of the CPU time stolen by the host)")
+
+
+@dataclass
+class Measured:
+    """What `measured()` saw of a block once it ended: its wall seconds and the share of the CPU
+    time the host stole meanwhile (None off Linux); "2100 s (12 % of ...)" as text."""
+
+    seconds: float = 0.0
+    stolen_percent: float | None = None
+
+    def __str__(self) -> str:
+        return time_note(self.seconds, self.stolen_percent)
+
+
+@contextmanager
+def measured() -> Iterator[Measured]:
+    """Time the block inside: the `Measured` it yields is filled when the block ends (not when it
+    raises: an unfinished block has no time)."""
+    result, start, ticks = Measured(), time.perf_counter(), cpu_ticks()
+    yield result
+    result.seconds, result.stolen_percent = round(time.perf_counter() - start, 1), stolen_percent(ticks, cpu_ticks())
 
 
 def file_name_time(written_at: str) -> str:

@@ -19,7 +19,6 @@ record, a run that is interrupted and resumed keeps the times of every call, and
 
 from __future__ import annotations
 
-import time
 from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
@@ -29,21 +28,13 @@ from vgmr.config import load_config
 from vgmr.errors import read_json
 from vgmr.evaluation.run_folder import compare_with_committed, set_aside_stale
 from vgmr.models.store import CheckpointStore
-from vgmr.provenance import (
-    cpu_ticks,
-    file_name_time,
-    stamp,
-    stolen_percent,
-    time_note,
-    write_json_atomic,
-    write_record_if_changed,
-)
+from vgmr.provenance import file_name_time, measured, stamp, write_json_atomic, write_record_if_changed
 from vgmr.training.pipeline import Pipeline
 
 
 class StepTimes:
     """The wall time of every step of this call, and the share of the CPU time the host stole
-    meanwhile (`provenance.stolen_percent`; None off Linux), in `folder`/<start time>.json."""
+    meanwhile (`provenance.measured`; None off Linux), in `folder`/<start time>.json."""
 
     def __init__(self, folder: Path, scale: str):
         self.scale = scale
@@ -54,12 +45,11 @@ class StepTimes:
 
     @contextmanager
     def measure(self, step: str):
-        start, ticks = time.perf_counter(), cpu_ticks()
-        yield
-        seconds, stolen = round(time.perf_counter() - start, 1), stolen_percent(ticks, cpu_ticks())
-        print(f"[reproduce {self.scale}] {step}: {time_note(seconds, stolen)}", flush=True)
-        self.call["seconds"][step] = seconds
-        self.call["stolen_percent"][step] = stolen
+        with measured() as took:
+            yield
+        print(f"[reproduce {self.scale}] {step}: {took}", flush=True)
+        self.call["seconds"][step] = took.seconds
+        self.call["stolen_percent"][step] = took.stolen_percent
         write_json_atomic(self.path, self.call)
 
 
