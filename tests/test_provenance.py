@@ -5,6 +5,8 @@ import json
 import os
 import subprocess
 
+import torch
+
 from vgmr import provenance
 from vgmr.provenance import write_record_if_changed
 
@@ -61,7 +63,10 @@ def test_the_records_behind_the_readme_and_the_figures_name_clean_revisions():
 def test_a_stamp_names_the_cpu_and_the_cores_the_process_may_use():
     cores = len(os.sched_getaffinity(0))
     assert provenance.stamp()["host"] == provenance.host()
-    assert provenance.host().endswith(f", {cores} cores") and not provenance.host().startswith(",")
+    model, said_cores, units = provenance.host().rsplit(", ", 2)
+    assert model and said_cores == f"{cores} cores"
+    assert units.startswith(torch.backends.cpu.get_cpu_capability())
+    assert units.endswith(" with bfloat16") == provenance.bfloat16_units()
 
 
 def test_stolen_cpu_time_is_the_share_of_all_ticks_between_two_readings(tmp_path):

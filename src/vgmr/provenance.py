@@ -102,8 +102,9 @@ def stamp() -> dict[str, str]:
 
 @functools.cache
 def host() -> str:
-    """The CPU this process runs on and the cores it may use, e.g. "AMD EPYC, 2 cores": what a
-    recorded time was measured on."""
+    """The CPU this process runs on, the cores it may use and the vector units torch's kernels use,
+    e.g. "AMD EPYC, 2 cores, AVX2": what a recorded time was measured on. One model name covers
+    hosts 3x apart in speed, and the vector units tell them apart."""
     model = platform.processor() or platform.machine() or "unknown CPU"
     try:
         lines = Path("/proc/cpuinfo").read_text().splitlines()
@@ -111,7 +112,19 @@ def host() -> str:
     except (OSError, StopIteration):
         pass  # not Linux: the platform's name for it
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return f"{' '.join(model.split())}, {cores} cores"
+    import torch  # loaded where a record is stamped, not where one is read
+
+    units = torch.backends.cpu.get_cpu_capability() + (" with bfloat16" if bfloat16_units() else "")
+    return f"{' '.join(model.split())}, {cores} cores, {units}"
+
+
+@functools.cache
+def bfloat16_units() -> bool:
+    """Whether this CPU computes in bfloat16 natively (AVX-512 BF16 or AMX). Without them torch
+    emulates bfloat16, and an autocast training step took 11x its float32 time (AVX2 AMD EPYC)."""
+    import torch
+
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
 
 
 def cpu_ticks(stat: Path = Path("/proc/stat")) -> tuple[int, int] | None:

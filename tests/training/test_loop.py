@@ -104,6 +104,16 @@ def test_bfloat16_training_runs_the_forward_passes_in_bfloat16_and_keeps_float32
     assert json.loads((tmp_path / "stage" / "done.json").read_text())["train"]["precision"] == "bfloat16"
 
 
+@pytest.mark.parametrize("units", [True, False])
+def test_bfloat16_on_a_cpu_without_bfloat16_units_warns_that_it_is_emulated(tmp_path, monkeypatch, capsys, units):
+    monkeypatch.setattr("vgmr.training.loop.bfloat16_units", lambda: units)
+    config = TrainConfig(batch_size=16, lr=0.2, max_epochs=1, precision="bfloat16")
+    train(Regressor(), tmp_path / "bfloat16", config=config)
+    train(Regressor(), tmp_path / "float32", config=replace(config, precision="float32"))
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "without bfloat16 units" in line]
+    assert len(warnings) == (0 if units else 1) and (units or "precision float32" in warnings[0])
+
+
 class Interrupt(Exception):
     pass
 

@@ -19,6 +19,7 @@ import contextlib
 import csv
 import math
 import shutil
+import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
@@ -33,7 +34,7 @@ from torch.utils.data import DataLoader, Dataset, Subset
 from vgmr.config import TrainConfig
 from vgmr.errors import DEFAULT_ADVICE, InputError, read_json, writing
 from vgmr.progress import tqdm
-from vgmr.provenance import run_info, write_json_atomic
+from vgmr.provenance import bfloat16_units, host, run_info, write_json_atomic
 
 METRICS = ["epoch", "train_loss", "val_loss", "best_val_loss", "seconds"]
 """columns of metrics.csv, in order (the checkpointed history is JSON with sorted keys)"""
@@ -103,6 +104,7 @@ def fit(
     out.mkdir(parents=True, exist_ok=True)
 
     accelerator = Accelerator()
+    _warn_if_emulated(config, accelerator.device)
     train_idx, val_idx = split_indices(len(dataset), config.val_fraction, seed)
     optimizer = torch.optim.AdamW(objective.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     scheduler = lr_schedule(optimizer, config, steps_per_epoch=max(len(train_idx) // config.batch_size, 1))
@@ -198,6 +200,14 @@ def in_precision(config: TrainConfig, device: torch.device) -> torch.autocast:
     """The context training's forward passes run in: autocast to bfloat16 when `config.precision` says
     so (the backward pass follows the forward's types), else a context that changes nothing."""
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.precision == "bfloat16")
+
+
+def _warn_if_emulated(config: TrainConfig, device: torch.device) -> None:
+    """bfloat16 on a CPU without bfloat16 units trains, but torch emulates each operation: say so."""
+    if config.precision == "bfloat16" and device.type == "cpu" and not bfloat16_units():
+        print(f"warning: precision bfloat16 on {host()}, a CPU without bfloat16 units: torch emulates them, and "
+              "a step takes several times its float32 time (precision float32 is as accurate)",
+              file=sys.stderr, flush=True)
 
 
 @torch.no_grad()
