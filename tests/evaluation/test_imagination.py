@@ -6,7 +6,15 @@ import torch
 
 from vgmr.config import load_config
 from vgmr.env import generate_task
-from vgmr.evaluation.imagination import changed, diagnose_task, policy_steps, summarize, table
+from vgmr.evaluation.imagination import (
+    FUTURES,
+    PERFECT_GATE,
+    changed,
+    diagnose_task,
+    policy_steps,
+    summarize,
+    table,
+)
 from vgmr.models import Critic, DiffusionDynamics, SimDynamics, VLMPolicy
 
 
@@ -52,6 +60,24 @@ def test_true_futures_read_as_imagined_ones_when_the_dynamics_are_the_simulator(
         r = metrics[key]
         assert r["reflected_optimal"] - r["proposal_optimal"] == pytest.approx(r["fixed"] - r["broke"])
     assert len(table(metrics)) == 10
+
+
+def test_behind_a_perfect_gate_the_simulator_s_drawings_value_and_reflect_as_the_simulator(smoke):
+    cfg, policy, critic = smoke
+    sim = SimDynamics(image_size=cfg.env.image_size)
+    sim.bind(generate_task(0, level=cfg.env.level))
+    models = {"policy": policy, "critic": critic, "unet": sim, "dynamics": sim}
+    counts = diagnose_task(0, cfg, models, per_task=3, futures=(*FUTURES, PERFECT_GATE))
+    metrics = summarize(counts)
+    for value in ("oracle", "critic"):
+        assert metrics[f"reflection_{value}_{PERFECT_GATE}"] == metrics[f"reflection_{value}_sim"]
+    perfectly_gated = {k.removeprefix(f"critic_{PERFECT_GATE}_"): v for k, v in counts.items()
+                       if k.startswith(f"critic_{PERFECT_GATE}_")}
+    assert perfectly_gated["refused_paths"] > 0  # the smoke policy proposes refused actions
+    assert perfectly_gated == {k.removeprefix("critic_"): v for k, v in counts.items()
+                               if k.startswith("critic_") and not k.startswith(f"critic_{PERFECT_GATE}")}
+    assert len(table(metrics)) == 14 and sum("perfect gate" in line for line in table(metrics)) == 1
+    sim.env.close()
 
 
 def test_a_task_s_counts_do_not_depend_on_what_ran_before_it(smoke):

@@ -6,6 +6,7 @@ import torch
 
 from vgmr.evaluation.validation import psnr
 from vgmr.models import ACTIONS, DiffusionDynamics, Dynamics, InstructPix2PixDynamics, SimDynamics
+from vgmr.models.dynamics import SimGatedDynamics
 
 
 def generator(seed: int = 0) -> torch.Generator:
@@ -135,6 +136,25 @@ def test_sim_dynamics_matches_env_steps():
         assert unchanged == [state, state]
         with pytest.raises(ValueError, match="states"):
             sim.imagine(obs["image"][None], [action])
+    finally:
+        env.close()
+
+
+def test_behind_a_perfect_gate_a_refused_action_changes_nothing_and_an_accepted_one_is_drawn(dynamics):
+    from vgmr.env import AssemblyEnv, Expert, generate_task
+
+    env = AssemblyEnv(generate_task(0), image_size=dynamics.config.image_size)
+    try:
+        obs, _ = env.reset(seed=0)
+        gated, state = SimGatedDynamics(dynamics, env), env.get_state()
+        actions = [Expert(env.task).act(state), "insert " + env.task.colors[0] + "x"]  # accepted, refused
+        images = np.stack([obs["image"]] * 2)
+        imagined = gated.imagine(images, actions, states=[state] * 2, generator=generator())
+        drawn = dynamics.imagine(images[:1], actions[:1], generator=generator())
+        assert np.array_equal(imagined[0], drawn[0]) and not np.array_equal(imagined[0], images[0])
+        assert np.array_equal(imagined[1], images[1])
+        with pytest.raises(ValueError, match="states"):
+            gated.imagine(images, actions)
     finally:
         env.close()
 

@@ -13,6 +13,10 @@ tasks, each labelled with the expert's action (`policy_steps`). At each state:
 - reflection: {oracle, critic} x {sim, diffusion (gated)}, reflecting at every state with the memory off:
   how often the answer is optimal, and the optimal proposals it broke and the others it fixed.
 
+With `futures=(*FUTURES, PERFECT_GATE)` the critic and reflection also run on the UNet's futures behind
+a perfect gate (`SimGatedDynamics`: the env's rules say which actions change nothing): what a learned
+gate could give at best, against the UNet's drawing of the accepted actions.
+
 `diagnose_task` does one task and returns raw counts, so that tasks can be split over processes;
 `summarize` turns the merged counts into the metrics and `table` into readable lines.
 """
@@ -31,6 +35,7 @@ from vgmr.env.rules import next_state
 from vgmr.evaluation.accuracy import ExpertStep, decision_kind, ranked_pairs, reflection_counts
 from vgmr.models import Context, Critic, Dynamics, SimDynamics, VLMPolicy
 from vgmr.models.common import seeded
+from vgmr.models.dynamics import SimGatedDynamics
 from vgmr.planner.search import imagine_paths
 
 CHANGED_LEVEL = 25
@@ -38,6 +43,8 @@ CHANGED_LEVEL = 25
 CHANGED_SHARE = 0.01
 """an image counts as changed when more than this share of its pixels changed"""
 VALUES, FUTURES = ("oracle", "critic"), ("sim", "diffusion")
+PERFECT_GATE = "sim_gated"
+"""the futures of the UNet behind the env's own verdict on refusals (`SimGatedDynamics`)"""
 
 
 def changed(before: np.ndarray, after: np.ndarray) -> np.ndarray:
@@ -134,38 +141,48 @@ def critic_counts(step: ExpertStep, policy: VLMPolicy, dynamics: Dynamics, sim: 
 
 
 def diagnose_task(seed: int, config: Config, models: dict[str, Any], per_task: int,
-                  steps: list[ExpertStep] | None = None) -> Counter:
+                  steps: list[ExpertStep] | None = None, futures: tuple[str, ...] = FUTURES) -> Counter:
     """Every count of the module's diagnostics on task `seed` (`models`: policy, critic, unet and the
     gated dynamics the search imagines with), at `per_task` states of `steps` (by default the policy's
-    episode, `episode_steps`). The task draws torch's random numbers (the diffusion noise) from `seed`, so
-    that its counts are the same whichever process runs it, and after whichever tasks."""
+    episode, `episode_steps`), reflecting on each kind of `futures`. The task draws torch's random numbers
+    (the diffusion noise) from `seed`, so that its counts are the same whichever process runs it, and after
+    whichever tasks."""
     with seeded(seed):
-        return _diagnose_steps(seed, config, models, per_task, steps)
+        return _diagnose_steps(seed, config, models, per_task, steps, futures)
 
 
 def _diagnose_steps(seed: int, config: Config, models: dict[str, Any], per_task: int,
-                    steps: list[ExpertStep] | None) -> Counter:
+                    steps: list[ExpertStep] | None, futures: tuple[str, ...]) -> Counter:
     from vgmr.agents.value_guided import ValueGuidedAgent  # agents sit above evaluation's helpers
 
     policy, critic, imagined = models["policy"], models["critic"], models["dynamics"]
-    sim = SimDynamics(image_size=config.env.image_size)
-    sim.bind(generate_task(seed, level=config.env.level, config=0))
+    task = generate_task(seed, level=config.env.level, config=0)
+    sim, perfectly_gated = SimDynamics(image_size=config.env.image_size), SimGatedDynamics(models["unet"])
+    sim.bind(task)
+    dynamics_of = {"sim": sim, "diffusion": imagined, PERFECT_GATE: perfectly_gated}
+    if PERFECT_GATE in futures:
+        perfectly_gated.bind(task)
     memory_off = dataclasses.replace(config.planner, avoid_refused=False, replay_observed=False, use_trigger=False)
-    agents = {(value, futures): ValueGuidedAgent(policy, sim if futures == "sim" else imagined,
-                                                 dataclasses.replace(memory_off, value=value), critic=critic)
-              for value in VALUES for futures in FUTURES}
+    agents = {(value, kind): ValueGuidedAgent(policy, dynamics_of[kind], dataclasses.replace(memory_off, value=value),
+                                              critic=critic)
+              for value in VALUES for kind in futures}
     counts = Counter()
     for step in evenly_spread(episode_steps(policy, seed, config) if steps is None else steps, per_task):
         actions = first_actions(policy, step, config.planner.num_paths)
         for name in ("unet", "gated"):
             dynamics = models["unet"] if name == "unet" else imagined
             counts.update({f"{name}_{k}": v for k, v in dynamics_counts(step, actions, dynamics, sim).items()})
-        counts.update({f"critic_{k}": v for k, v in critic_counts(step, policy, imagined, sim, critic, config).items()})
-        for (value, futures), agent in agents.items():
+        for kind in (kind for kind in futures if kind != "sim"):  # the critic on the true futures: `critic_counts`
+            prefix = "critic" if kind == "diffusion" else f"critic_{kind}"
+            valued = critic_counts(step, policy, dynamics_of[kind], sim, critic, config)
+            counts.update({f"{prefix}_{k}": v for k, v in valued.items()})
+        for (value, kind), agent in agents.items():
             reflected = reflection_counts(agent, step)
-            counts.update({f"reflection_{value}_{futures}_{k}": v for k, v in reflected.items()})
+            counts.update({f"reflection_{value}_{kind}_{k}": v for k, v in reflected.items()})
         counts["states"] += 1
-    sim.env.close()
+    for dynamics in (sim, perfectly_gated):
+        if dynamics.env is not None:
+            dynamics.env.close()
     return counts
 
 
@@ -181,17 +198,22 @@ def summarize(counts: Counter) -> dict[str, Any]:
             "refused_drawn_changed": share(f"{name}_refused_drawn_changed", f"{name}_refused"),
             "accepted_drawn_unchanged": share(f"{name}_accepted_drawn_unchanged", f"{name}_accepted"),
             "n_accepted": counts[f"{name}_accepted"], "n_refused": counts[f"{name}_refused"]}
-    result["critic"] = {
-        "ranking_imagined": share("critic_right_imagined", "critic_pairs_imagined"),
-        "ranking_true": share("critic_right_true", "critic_pairs_true"),
-        "n_pairs_imagined": counts["critic_pairs_imagined"], "n_pairs_true": counts["critic_pairs_true"],
-        "refused_estimate": share("critic_refused_estimate_sum", "critic_refused_paths"),
-        "refused_truth": share("critic_refused_truth_sum", "critic_refused_paths"),
-        "refused_abs_error": share("critic_refused_abs_error_sum", "critic_refused_paths"),
-        "n_refused_paths": counts["critic_refused_paths"]}
+    for key in ("critic", f"critic_{PERFECT_GATE}"):
+        if f"{key}_pairs_true" not in counts and key != "critic":
+            continue  # the perfect gate's futures were not asked for
+        result[key] = {
+            "ranking_imagined": share(f"{key}_right_imagined", f"{key}_pairs_imagined"),
+            "ranking_true": share(f"{key}_right_true", f"{key}_pairs_true"),
+            "n_pairs_imagined": counts[f"{key}_pairs_imagined"], "n_pairs_true": counts[f"{key}_pairs_true"],
+            "refused_estimate": share(f"{key}_refused_estimate_sum", f"{key}_refused_paths"),
+            "refused_truth": share(f"{key}_refused_truth_sum", f"{key}_refused_paths"),
+            "refused_abs_error": share(f"{key}_refused_abs_error_sum", f"{key}_refused_paths"),
+            "n_refused_paths": counts[f"{key}_refused_paths"]}
     for value in VALUES:
-        for futures in FUTURES:
+        for futures in (*FUTURES, PERFECT_GATE):
             key = f"reflection_{value}_{futures}"
+            if f"{key}_n" not in counts:
+                continue
             result[key] = {name: share(f"{key}_{name}", f"{key}_n")
                            for name in ("proposal_optimal", "reflected_optimal", "fixed", "broke")}
     return result
@@ -199,22 +221,26 @@ def summarize(counts: Counter) -> dict[str, Any]:
 
 def table(metrics: dict[str, Any]) -> list[str]:
     """`summarize`'s metrics as lines to print."""
-    c = metrics["critic"]
     lines = [f"closed-loop states of the post-trained policy: {metrics['states']} (episode memory off)"]
     for name, label in (("unet", "the UNet alone"), ("gated", "behind the validity gate")):
         d = metrics[f"dynamics_{name}"]
         lines.append(f"dynamics one step ahead, {label}: PSNR {d['psnr_accepted']:.1f} dB on {d['n_accepted']} "
                      f"accepted actions; refused drawn as a change {d['refused_drawn_changed']:.1%} of "
                      f"{d['n_refused']}; accepted drawn as no change {d['accepted_drawn_unchanged']:.1%}")
-    lines += [
-        f"critic, ranking of the K paths: imagined futures {c['ranking_imagined']:.1%} of {c['n_pairs_imagined']} "
-        f"pairs, true futures {c['ranking_true']:.1%} of {c['n_pairs_true']}",
-        f"critic, paths whose first action is refused ({c['n_refused_paths']}): estimate {c['refused_estimate']:+.2f}, "
-        f"truth {c['refused_truth']:+.2f}, mean |error| {c['refused_abs_error']:.2f}",
-        "reflection, memory off, diffusion gated | proposal optimal | reflected optimal | fixed | broken",
-    ]
+    for key, futures in (("critic", "imagined futures"), (f"critic_{PERFECT_GATE}", "futures behind a perfect gate")):
+        if key not in metrics:
+            continue
+        c = metrics[key]
+        lines += [
+            f"critic, ranking of the K paths: {futures} {c['ranking_imagined']:.1%} of {c['n_pairs_imagined']} "
+            f"pairs, true futures {c['ranking_true']:.1%} of {c['n_pairs_true']}",
+            f"critic, paths whose first action is refused ({c['n_refused_paths']}): estimate "
+            f"{c['refused_estimate']:+.2f}, truth {c['refused_truth']:+.2f}, mean |error| {c['refused_abs_error']:.2f}"]
+    lines.append("reflection, memory off, diffusion gated | proposal optimal | reflected optimal | fixed | broken")
     for value in VALUES:
-        for futures in FUTURES:
+        for futures in (*FUTURES, PERFECT_GATE):
+            if f"reflection_{value}_{futures}" not in metrics:
+                continue
             r = metrics[f"reflection_{value}_{futures}"]
             lines.append(f"  {value} x {futures:9} | {r['proposal_optimal']:.1%} | {r['reflected_optimal']:.1%} | "
                          f"{r['fixed']:.1%} | {r['broke']:.1%}")
@@ -241,22 +267,27 @@ def _start(parent: int, config: Config, results: str) -> None:
     _load(config, results)
 
 
-def _diagnose(seed: int, per_task: int, trigger_rows: bool) -> tuple[Counter, list[dict[str, Any]]]:
+def _diagnose(seed: int, per_task: int, trigger_rows: bool,
+              futures: tuple[str, ...]) -> tuple[Counter, list[dict[str, Any]]]:
     """`diagnose_task`'s counts, and with `trigger_rows` the trigger's rows at every state of the same episode."""
     from vgmr.evaluation.trigger_diagnostics import proposal_rows  # it reads this module's episodes
 
     config, policy = _WORKER["config"], _WORKER["models"]["policy"]
     steps = episode_steps(policy, seed, config)
-    counts = diagnose_task(seed, config, _WORKER["models"], per_task, steps)
+    counts = diagnose_task(seed, config, _WORKER["models"], per_task, steps, futures)
     return counts, proposal_rows(policy, steps, seed, config) if trigger_rows else []
 
 
 def closed_loop_diagnostics(config: Config, results: str, seeds: list[int], per_task: int, processes: int = 1,
-                            trigger_rows: bool = False) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-    """`summarize` of `diagnose_task` on every seed, the tasks split over `processes` spawned
-    single-threaded processes (the models a `CheckpointStore` of `config` finds under `results`); with
-    `trigger_rows`, the trigger's rows (`vgmr.evaluation.trigger_diagnostics.proposal_rows`) at every state of
-    the same episodes, which are played once for both (else no rows)."""
+                            trigger_rows: bool = False,
+                            futures: tuple[str, ...] = FUTURES) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """`summarize` of `diagnose_task` on every seed (reflecting on each kind of `futures`), the tasks split
+    over `processes` spawned single-threaded processes (the models a `CheckpointStore` of `config` finds under
+    `results`); with `trigger_rows`, the trigger's rows (`vgmr.evaluation.trigger_diagnostics.proposal_rows`)
+    at every state of the same episodes, which are played once for both (else no rows)."""
+    unknown = sorted(set(futures) - {*FUTURES, PERFECT_GATE})
+    if unknown:
+        raise ValueError(f"futures {unknown}; allowed: {', '.join((*FUTURES, PERFECT_GATE))}")
     import multiprocessing
     import os
     from concurrent.futures import ProcessPoolExecutor
@@ -268,7 +299,7 @@ def closed_loop_diagnostics(config: Config, results: str, seeds: list[int], per_
     total, rows = Counter(), []
     if processes == 1:  # in this process: no start-up, and it runs inside a notebook's kernel as well
         _load(config, results)
-        results_per_task = (_diagnose(seed, per_task, trigger_rows) for seed in seeds)
+        results_per_task = (_diagnose(seed, per_task, trigger_rows, futures) for seed in seeds)
         for counts, task_rows in tqdm(results_per_task, total=len(seeds), desc="closed-loop diagnostics",
                                       unit="task"):
             total.update(counts)
@@ -276,7 +307,7 @@ def closed_loop_diagnostics(config: Config, results: str, seeds: list[int], per_
         return summarize(total), rows
     with ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"), initializer=_start,
                              initargs=(os.getpid(), config, results)) as pool:
-        jobs = [pool.submit(_diagnose, seed, per_task, trigger_rows) for seed in seeds]
+        jobs = [pool.submit(_diagnose, seed, per_task, trigger_rows, futures) for seed in seeds]
         for job in tqdm(jobs, desc="closed-loop diagnostics", unit="task"):
             counts, task_rows = job.result()
             total.update(counts)

@@ -1,6 +1,7 @@
 """Dynamics models: imagine the image after an action, `imagine(images, actions) -> images`.
 
 - `SimDynamics`: exact, from env state snapshots (the "sim" variants of the paper's figures);
+- `SimGatedDynamics`: a learned model's images, the simulator's verdict on which actions change anything;
 - `DiffusionDynamics`: a pixel-space `diffusers.UNet2DConditionModel` trained from scratch;
 - `InstructPix2PixDynamics` (`dynamics_ip2p.py`): the paper's InstructPix2Pix, loaded locally.
 
@@ -94,6 +95,29 @@ class SimDynamics:
         if states is None:
             raise ValueError("SimDynamics.imagine needs the states behind the images (states=...)")
         return self.render(self.transition(states, actions))
+
+
+class SimGatedDynamics(SimDynamics):
+    """A learned model's futures behind a perfect gate: the simulator's rules decide which actions the
+    env refuses (those change nothing), and `drawing` imagines the others. The upper bound of what any
+    learned gate (`vgmr.models.validity.RefusalGate`) can give the planner; it needs the true states."""
+
+    def __init__(self, drawing: Dynamics, env: Any = None, image_size: int = 96):
+        super().__init__(env, image_size)
+        self.drawing = drawing
+
+    def imagine(self, images: np.ndarray, actions: Sequence[str], states: Sequence[Any] | None = None,
+                generator: torch.Generator | None = None, goal_images: np.ndarray | None = None) -> np.ndarray:
+        if states is None:
+            raise ValueError("SimGatedDynamics.imagine needs the states behind the images (states=...)")
+        accepted = np.array([after != before for after, before in zip(self.transition(states, actions), states)])
+        out = images.copy()  # (B, H, W, 3): a refused action changes nothing
+        if accepted.any():
+            keep = np.flatnonzero(accepted)
+            out[keep] = self.drawing.imagine(images[keep], [actions[i] for i in keep], [states[i] for i in keep],
+                                             generator=generator,
+                                             goal_images=None if goal_images is None else goal_images[keep])
+        return out
 
 
 def action_ids(actions: Sequence[str], device: torch.device) -> torch.Tensor:
