@@ -19,22 +19,28 @@ from vgmr.evaluation.imagination import FUTURES, PERFECT_GATE, closed_loop_diagn
 from vgmr.provenance import run_info, write_json_atomic
 from vgmr.seeds import load_seeds
 
-parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-parser.add_argument("--split", default="heldout", choices=("heldout", "tuning"))
-parser.add_argument("--tasks", type=int, default=30)
-parser.add_argument("--per-task", type=int, default=7)
-parser.add_argument("--processes", type=int, default=2)
-parser.add_argument("--futures", default=",".join((*FUTURES, PERFECT_GATE)))
-parser.add_argument("--set", action="append", default=[], metavar="SECTION__FIELD=VALUE")
-parser.add_argument("--out")
-args = parser.parse_args()
 
-cfg = load_config("default", **dict(parse_override(item) for item in args.set))
-seeds = load_seeds(args.split)[:args.tasks]
-futures = tuple(args.futures.split(","))
-metrics, _ = closed_loop_diagnostics(cfg, "results", seeds, args.per_task, args.processes, futures=futures)
-print("\n".join(table(metrics)))
-if args.out:
-    write_json_atomic(args.out, run_info(cfg, metrics=metrics, split=args.split, task_seeds=seeds,
-                                         per_task=args.per_task, futures=list(futures), overrides=args.set))
-    print(f"written to {args.out}")
+def main() -> None:  # the diagnostics' spawned processes import this file: run only as a script
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--split", default="heldout", choices=("heldout", "tuning"))
+    parser.add_argument("--tasks", type=int, default=30)
+    parser.add_argument("--per-task", type=int, default=7)
+    parser.add_argument("--processes", type=int, default=2)
+    parser.add_argument("--futures", default=",".join((*FUTURES, PERFECT_GATE)))
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION__FIELD=VALUE")
+    parser.add_argument("--out")
+    args = parser.parse_args()
+
+    cfg = load_config("default", **dict(parse_override(item) for item in args.set))
+    seeds = load_seeds(args.split)[:args.tasks]
+    futures = tuple(args.futures.split(","))
+    metrics, _ = closed_loop_diagnostics(cfg, "results", seeds, args.per_task, args.processes, futures=futures)
+    print("\n".join(table(metrics)))
+    if args.out:
+        write_json_atomic(args.out, run_info(cfg, metrics=metrics, split=args.split, task_seeds=seeds,
+                                             per_task=args.per_task, futures=list(futures), overrides=args.set))
+        print(f"written to {args.out}")
+
+
+if __name__ == "__main__":
+    main()
