@@ -427,6 +427,18 @@ ADDED_FIELDS: dict[str, Any] = {"data.n_validity_configs": 2, "validity.insert_t
 """fields added after records were written (models trained, episodes run), with the value those records were made
 with: a record that lacks one was made with that value"""
 
+
+def with_added_fields(recorded: dict[str, Any]) -> dict[str, Any]:
+    """A config as a record keeps it (`Config.to_dict`, or some of its sections), each section it holds
+    completed with the fields added since at the values it was made with (`ADDED_FIELDS`): what an older
+    record says in today's terms, to compare with today's config."""
+    completed = {name: dict(values) if isinstance(values, dict) else values for name, values in recorded.items()}
+    for key, value in ADDED_FIELDS.items():
+        section, _, name = key.partition(".")
+        if isinstance(completed.get(section), dict):
+            completed[section].setdefault(name, value)
+    return completed
+
 # Scale presets: overrides of the defaults above, as "section.field" -> value.
 PRESETS: dict[str, dict[str, Any]] = {
     "smoke": {

@@ -4,7 +4,7 @@ import json
 
 from vgmr.agents.catalogue import agent_record
 from vgmr.config import ADDED_FIELDS, load_config
-from vgmr.evaluation.harness import record_changes, record_path
+from vgmr.evaluation.harness import as_now, record_changes, record_path
 from vgmr.evaluation.status import episode_status, report, stage_status
 from vgmr.models.store import CheckpointStore
 
@@ -68,10 +68,11 @@ def test_a_stage_trained_before_its_training_section_gained_a_field_was_trained_
 def test_an_episode_record_made_before_a_field_was_added_was_made_with_its_added_value():
     now = {"config": {"validity": {"threshold": 0.8, "insert_threshold": 0.0}}}
     older = {"config": {"validity": {"threshold": 0.8}}}  # gated runs made before the perception head could decide
-    assert ADDED_FIELDS["validity.insert_threshold"] == 0.0 and record_changes(older, now) == []
+    assert ADDED_FIELDS["validity.insert_threshold"] == 0.0 and record_changes(as_now(older), now) == []
+    assert older == {"config": {"validity": {"threshold": 0.8}}}  # the kept record itself is left as it was
     reading = {"config": {"validity": {"threshold": 0.8, "insert_threshold": 0.8}}}
-    assert record_changes(older, reading) == ["config.validity.insert_threshold: 0.0 -> 0.8"]
-    assert record_changes({"config": {}}, {"config": {"env": {"max_steps": 5}}}) == [
+    assert record_changes(as_now(older), reading) == ["config.validity.insert_threshold: 0.0 -> 0.8"]
+    assert record_changes(as_now({"config": {}}), {"config": {"env": {"max_steps": 5}}}) == [
         "config.env.max_steps: None -> 5"]  # a field not in ADDED_FIELDS is unknown
 
 

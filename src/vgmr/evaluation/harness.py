@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from vgmr.agents.base import Agent
-from vgmr.config import ADDED_FIELDS, EnvConfig
+from vgmr.config import EnvConfig, with_added_fields
 from vgmr.env import ActionParseError, AssemblyEnv, Expert, State, Task, generate_task, parse_action
 from vgmr.env.rules import transition
 from vgmr.errors import read_json
@@ -129,7 +129,7 @@ def checked_records(out: Path, method: str, dynamics: str, record: dict[str, Any
     path, key = record_path(out), f"{method}/{dynamics}"
     records = run_records(out)
     if key in records:
-        changed = record_changes(records[key]["record"], record)
+        changed = record_changes(as_now(records[key]["record"]), record)
         if changed:
             raise ValueError(f"{out}: its {key} episodes were run with other models or config ({'; '.join(changed)}); "
                              f"move {out} aside or pass another output file")
@@ -140,21 +140,19 @@ def checked_records(out: Path, method: str, dynamics: str, record: dict[str, Any
     return {**records, key: {"record": record, **stamp()}}
 
 
+def as_now(record: dict[str, Any]) -> dict[str, Any]:
+    """A kept run record with its config in today's terms (`with_added_fields`), to compare with a new one."""
+    return {**record, "config": with_added_fields(record["config"])} if "config" in record else record
+
+
 def record_changes(old: Any, new: Any, prefix: str = "") -> list[str]:
     """'field: old -> new' for every leaf of the `new` run record that `old` holds otherwise. Fields
     only `old` holds are left out: the method no longer reads them (they left its record, or the
-    configuration), so they cannot set its episodes apart. A config field added since `old` was
-    written (`ADDED_FIELDS`) counts as holding the value `old` was made with."""
+    configuration), so they cannot set its episodes apart."""
     if isinstance(new, dict):
         old = old if isinstance(old, dict) else {}
-        return [line for name in sorted(new) for line in record_changes(
-            old[name] if name in old else _added_value(f"{prefix}{name}"), new[name], f"{prefix}{name}.")]
+        return [line for name in sorted(new) for line in record_changes(old.get(name), new[name], f"{prefix}{name}.")]
     return [] if old == new else [f"{prefix.rstrip('.')}: {old!r} -> {new!r}"]
-
-
-def _added_value(path: str) -> Any:
-    """The value a record made before `path`'s field existed was made with, or None."""
-    return next((value for name, value in ADDED_FIELDS.items() if path == name or path.endswith(f".{name}")), None)
 
 
 def evaluate(

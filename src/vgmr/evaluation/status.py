@@ -15,9 +15,9 @@ from pathlib import Path
 from typing import Any
 
 from vgmr.agents.catalogue import METHODS, agent_record
-from vgmr.config import ADDED_FIELDS, Config
+from vgmr.config import Config, with_added_fields
 from vgmr.errors import InputError
-from vgmr.evaluation.harness import record_changes, run_records
+from vgmr.evaluation.harness import as_now, record_changes, run_records
 from vgmr.models.store import CheckpointStore
 
 # What each trained stage's fingerprint reads: config sections or fields (model sections by
@@ -51,15 +51,13 @@ STAGE_INPUTS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
 
 def _reads(config: dict[str, Any], name: str) -> Any:
     """What a stage reads of `name` ("section" or "section.field"): a model section without
-    its inference fields, which change how a model is used and not its weights. A field added
-    since `config` was recorded reads as the value it was recorded with (`ADDED_FIELDS`)."""
+    its inference fields, which change how a model is used and not its weights."""
     section, _, field = name.partition(".")
     values = config.get(section)
     if not isinstance(values, dict) or field:
-        return values.get(field, ADDED_FIELDS.get(name)) if isinstance(values, dict) else values
+        return values.get(field) if isinstance(values, dict) else values
     skip = getattr(SECTION_CLASSES.get(section), "INFERENCE_FIELDS", ())
-    added = {key.partition(".")[2]: value for key, value in ADDED_FIELDS.items() if key.startswith(f"{section}.")}
-    return {key: value for key, value in {**added, **values}.items() if key not in skip}
+    return {key: value for key, value in values.items() if key not in skip}
 
 
 SECTION_CLASSES = {f.name: f.default_factory for f in dataclasses.fields(Config)
@@ -72,7 +70,7 @@ def stage_status(store: CheckpointStore) -> dict[str, str]:
     status: dict[str, str] = {}
     for stage, (reads, upstream) in STAGE_INPUTS.items():
         try:
-            trained_with = store.record(stage).get("config", {})
+            trained_with = with_added_fields(store.record(stage).get("config", {}))
         except FileNotFoundError:
             status[stage] = "missing"
             continue
@@ -99,7 +97,7 @@ def file_status(store: CheckpointStore, csv: Path) -> str:
     if method not in METHODS:
         return f"stale: {method!r} is no method of the catalogue"
     try:
-        kept = run_records(csv)[f"{method}/{dynamics}"]["record"]
+        kept = as_now(run_records(csv)[f"{method}/{dynamics}"]["record"])
         now = agent_record(method, dynamics, store, seed=store.config.seed)
     except FileNotFoundError:
         return "stale: a model it runs is missing (see above)"
