@@ -20,7 +20,7 @@ from vgmr.reproduce import StepTimes
 from vgmr.training.pipeline import Pipeline
 
 
-def test_step_times_survive_an_interruption_and_add_up_over_calls(tmp_path, monkeypatch):
+def test_step_times_survive_an_interruption_keep_its_time_and_add_up_over_calls(tmp_path, monkeypatch):
     clock = itertools.count(step=5.0)  # every reading 5 s after the last: each step "takes" 5 s
     monkeypatch.setattr(provenance.time, "perf_counter", lambda: next(clock))
     stamps = iter(["2026-01-01T00:00:00+00:00", "2026-01-01T01:00:00+00:00"])
@@ -33,7 +33,8 @@ def test_step_times_survive_an_interruption_and_add_up_over_calls(tmp_path, monk
         pass
     with pytest.raises(KeyboardInterrupt), first.measure("pretrain"):
         raise KeyboardInterrupt  # the run ends mid-stage
-    assert json.loads(first.path.read_text())["seconds"] == {"demos": 5.0}  # an unfinished step has no time
+    interrupted = json.loads(first.path.read_text())  # the time an interrupted step ran was spent all the same
+    assert interrupted["seconds"] == {"demos": 5.0, "pretrain": 5.0} and interrupted["interrupted"] == ["pretrain"]
     written = first.path.read_bytes()
 
     resumed = StepTimes(tmp_path, "smoke")
@@ -45,8 +46,9 @@ def test_step_times_survive_an_interruption_and_add_up_over_calls(tmp_path, monk
     assert json.loads(resumed.path.read_text()) == {"git_revision": "abc", "started_at": "2026-01-01T01:00:00+00:00",
                                                     "host": "a CPU, 2 cores",
                                                     "seconds": {"demos": 5.0, "pretrain": 5.0},
-                                                    "stolen_percent": {"demos": 10.0, "pretrain": 10.0}}
-    assert reproduce.total_seconds(tmp_path) == {"demos": 10.0, "pretrain": 5.0}
+                                                    "stolen_percent": {"demos": 10.0, "pretrain": 10.0},
+                                                    "interrupted": []}
+    assert reproduce.total_seconds(tmp_path) == {"demos": 10.0, "pretrain": 10.0}
 
 
 def test_a_corrupt_record_of_step_times_names_itself(tmp_path):

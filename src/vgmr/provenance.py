@@ -156,10 +156,12 @@ def time_note(seconds: float, stolen: float | None) -> str:
 @dataclass
 class Measured:
     """What `measured()` saw of a block once it ended: its wall seconds and the share of the CPU
-    time the host stole meanwhile (None off Linux); "2100 s (12 % of ...)" as text."""
+    time the host stole meanwhile (None off Linux); "2100 s (12 % of ...)" as text. `finished` is
+    False when the block raised (an interrupted stage, whose time was spent all the same)."""
 
     seconds: float = 0.0
     stolen_percent: float | None = None
+    finished: bool = False
 
     def __str__(self) -> str:
         return time_note(self.seconds, self.stolen_percent)
@@ -167,11 +169,14 @@ class Measured:
 
 @contextmanager
 def measured() -> Iterator[Measured]:
-    """Time the block inside: the `Measured` it yields is filled when the block ends (not when it
-    raises: an unfinished block has no time)."""
+    """Time the block inside: the `Measured` it yields is filled when the block ends or raises."""
     result, start, ticks = Measured(), time.perf_counter(), cpu_ticks()
-    yield result
-    result.seconds, result.stolen_percent = round(time.perf_counter() - start, 1), stolen_percent(ticks, cpu_ticks())
+    try:
+        yield result
+        result.finished = True
+    finally:
+        result.seconds = round(time.perf_counter() - start, 1)
+        result.stolen_percent = stolen_percent(ticks, cpu_ticks())
 
 
 def file_name_time(written_at: str) -> str:

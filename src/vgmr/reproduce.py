@@ -34,23 +34,29 @@ from vgmr.training.pipeline import Pipeline
 
 class StepTimes:
     """The wall time of every step of this call, and the share of the CPU time the host stole
-    meanwhile (`provenance.measured`; None off Linux), in `folder`/<start time>.json."""
+    meanwhile (`provenance.measured`; None off Linux), in `folder`/<start time>.json. A step that
+    raised (an interrupted stage) keeps the time it ran, named under "interrupted": the call that
+    resumes it does the rest, so the calls' times add up to what the step cost."""
 
     def __init__(self, folder: Path, scale: str):
         self.scale = scale
         started = stamp()
         self.call = {"git_revision": started["git_revision"], "started_at": started["written_at"],
-                     "host": started["host"], "seconds": {}, "stolen_percent": {}}
+                     "host": started["host"], "seconds": {}, "stolen_percent": {}, "interrupted": []}
         self.path = Path(folder) / f"{file_name_time(started['written_at'])}.json"
 
     @contextmanager
     def measure(self, step: str):
-        with measured() as took:
-            yield
-        print(f"[reproduce {self.scale}] {step}: {took}", flush=True)
-        self.call["seconds"][step] = took.seconds
-        self.call["stolen_percent"][step] = took.stolen_percent
-        write_json_atomic(self.path, self.call)
+        try:
+            with measured() as took:
+                yield
+        finally:
+            print(f"[reproduce {self.scale}] {step}: {took}{'' if took.finished else ', interrupted'}", flush=True)
+            self.call["seconds"][step] = took.seconds
+            self.call["stolen_percent"][step] = took.stolen_percent
+            if not took.finished:
+                self.call["interrupted"].append(step)
+            write_json_atomic(self.path, self.call)
 
 
 def total_seconds(folder: Path) -> dict[str, float]:
