@@ -40,3 +40,18 @@ def test_the_bfloat16_lever_runs_the_same_loss_under_autocast():
     loss = lambda: layer(torch.ones(2, 4)).sum()  # noqa: E731
     assert loss().dtype == torch.float32 and _in_bfloat16(loss)().dtype == torch.bfloat16
     assert torch.allclose(_in_bfloat16(loss)().float(), loss(), rtol=0.02)
+
+
+def test_two_precisions_steps_take_turns_after_one_warm_up_each():
+    import torch
+
+    from vgmr.benchmarks.stages import _timed_steps_in_turn
+
+    layer, calls = torch.nn.Linear(4, 4), []
+
+    def loss(name):
+        return lambda: calls.append(name) or layer(torch.ones(2, 4)).sum()
+
+    seconds = _timed_steps_in_turn(layer.parameters(), {"a": loss("a"), "b": loss("b")}, lr=1e-3, repeats=3)
+    assert calls == ["a", "b"] * 4  # a warm-up of each, then the timed steps in turn
+    assert set(seconds) == {"a", "b"} and all(value > 0 for value in seconds.values())

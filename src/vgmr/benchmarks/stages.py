@@ -5,12 +5,12 @@ A step is the forward pass, the backward pass and an AdamW step on a batch of th
 Beside the VLM's step: building its batch (tokenising the prompts, the image processor) and the
 vision tower's share (its forward and backward alone). Beside pre-training's and the dynamics'
 steps: the same step in bfloat16 (`train_*.precision`), a lever only CPUs with bfloat16 matrix
-units gain from. Beside the validity model's: reading a batch of its stored rows back (noisy
-expert episodes rendered and written as a parquet shard first, then decoded row by row as
-training reads them, with the rules' verdicts). Where `results/default/training.json` records a
-finished training of the stage, its rows and epochs at this step time give the stage's projected
-training time alone, against the seconds it recorded (validation passes and data loading not
-counted in the projection).
+units gain from, the two precisions' steps taking turns. Beside the validity model's: reading a
+batch of its stored rows back (noisy expert episodes rendered and written as a parquet shard
+first, then decoded row by row as training reads them, with the rules' verdicts). Where
+`results/default/training.json` records a finished training of the stage, its rows and epochs at
+this step time give the stage's projected training time alone, against the seconds it recorded
+(validation passes and data loading not counted in the projection).
 
 The VLM steps above use short propose examples. Pre-training's own batches are timed too: expert
 episodes of a few train boards, stored as the demos stage stores them and read back, as propose
@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 import tempfile
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -47,14 +49,29 @@ RECORD = Path("results/default/training.json")
 
 
 def _timed_step(parameters, loss: Callable[[], torch.Tensor], lr: float, repeats: int) -> float:
+    return _timed_steps_in_turn(parameters, {"": loss}, lr, repeats)[""]
+
+
+def _timed_steps_in_turn(parameters, losses: dict[str, Callable[[], torch.Tensor]], lr: float,
+                         repeats: int) -> dict[str, float]:
+    """Median seconds of a training step on each of `losses`, their steps taking turns, so that a host
+    whose speed drifts (a shared one) slows each alike and their ratio holds."""
     optimizer = torch.optim.AdamW(list(parameters), lr=lr)
 
-    def step() -> None:
+    def step(loss: Callable[[], torch.Tensor]) -> None:
         optimizer.zero_grad()
         loss().backward()
         optimizer.step()
 
-    return median_seconds(step, repeats)
+    for loss in losses.values():
+        step(loss)  # warm-up: first calls allocate and pick kernels
+    times: dict[str, list[float]] = {name: [] for name in losses}
+    for _ in range(repeats):
+        for name, loss in losses.items():
+            start = time.perf_counter()
+            step(loss)
+            times[name].append(time.perf_counter() - start)
+    return {name: statistics.median(values) for name, values in times.items()}
 
 
 def _in_bfloat16(loss: Callable[[], torch.Tensor]) -> Callable[[], torch.Tensor]:
@@ -128,9 +145,10 @@ def stage_steps(config: Config, repeats: int = 5) -> dict[str, float]:
         seconds[f"{stage}: build the batch"] = median_seconds(
             lambda: policy.build_inputs(contexts, ["pick up blue"] * len(contexts)), repeats)
         batch = policy.build_inputs(contexts, ["pick up blue"] * len(contexts))
-        seconds[stage] = _timed_step(policy.model.parameters(), lambda: policy.loss(batch), train.lr, repeats)
-    seconds["pretrain: in bfloat16 autocast"] = _timed_step(
-        policy.model.parameters(), _in_bfloat16(lambda: policy.loss(batch)), config.train_policy.lr, repeats)
+        losses = {stage: lambda: policy.loss(batch)}
+        if stage == "pretrain":
+            losses["pretrain: in bfloat16 autocast"] = _in_bfloat16(losses[stage])
+        seconds |= _timed_steps_in_turn(policy.model.parameters(), losses, train.lr, repeats)
     tower, pixels = policy.vision_tower, batch["pixel_values"]  # (2B, 3, S, S): every image of the last batch
     seconds["posttrain: vision tower alone"] = _timed_step(
         tower.parameters(), lambda: tower(pixel_values=pixels).last_hidden_state.mean(), config.train_posttrain.lr,
@@ -156,9 +174,9 @@ def stage_steps(config: Config, repeats: int = 5) -> dict[str, float]:
     def dynamics_loss() -> torch.Tensor:
         return dynamics.loss(images[:n], ["insert red"] * n, images[n:], generator=noise)
 
-    seconds["dynamics"] = _timed_step(dynamics.unet.parameters(), dynamics_loss, config.train_dynamics.lr, repeats)
-    seconds["dynamics: in bfloat16 autocast"] = _timed_step(
-        dynamics.unet.parameters(), _in_bfloat16(dynamics_loss), config.train_dynamics.lr, repeats)
+    seconds |= _timed_steps_in_turn(
+        dynamics.unet.parameters(), {"dynamics": dynamics_loss, "dynamics: in bfloat16 autocast": _in_bfloat16(
+            dynamics_loss)}, config.train_dynamics.lr, repeats)
 
     n = config.train_validity.batch_size
     rows = _stored_board_rows(config, n)
