@@ -9,7 +9,7 @@ nothing, as in the env), beside the simulator's and the learned gate's. The perf
 bound what any learned gate can give; the gap left to the simulator's rows is the UNet's drawing.
 
     python experiments/perfect_gate/run.py [--split heldout] [--per-task 7] [--processes 2]
-        [--set dynamics__gate_refusals=true --set validity__insert_threshold=0.8] [--out FILE.json]
+        [--set dynamics__gate_refusals=true --set validity__insert_threshold=0.8] [--results ROOT] [--out FILE.json]
 """
 
 import argparse
@@ -28,17 +28,20 @@ def main() -> None:  # the diagnostics' spawned processes import this file: run 
     parser.add_argument("--processes", type=int, default=2)
     parser.add_argument("--futures", default=",".join((*FUTURES, PERFECT_GATE)))
     parser.add_argument("--set", action="append", default=[], metavar="SECTION__FIELD=VALUE")
+    parser.add_argument("--results", default="results",
+                        help="results root: its trained models are read before the shipped ones")
     parser.add_argument("--out")
     args = parser.parse_args()
 
     cfg = load_config("default", **dict(parse_override(item) for item in args.set))
     seeds = load_seeds(args.split)[:args.tasks]
     futures = tuple(args.futures.split(","))
-    metrics, _ = closed_loop_diagnostics(cfg, "results", seeds, args.per_task, args.processes, futures=futures)
+    metrics, _ = closed_loop_diagnostics(cfg, args.results, seeds, args.per_task, args.processes, futures=futures)
     print("\n".join(table(metrics)))
     if args.out:
         write_json_atomic(args.out, run_info(cfg, metrics=metrics, split=args.split, task_seeds=seeds,
-                                             per_task=args.per_task, futures=list(futures), overrides=args.set))
+                                             per_task=args.per_task, futures=list(futures), overrides=args.set,
+                                             results=args.results))
         print(f"written to {args.out}")
 
 
