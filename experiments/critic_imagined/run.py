@@ -4,9 +4,11 @@ The critic learns Δd on true futures I_{t+H}; the planner reads it on futures t
 imagine. This probe takes N critic rows of the learner's rollouts (its own plans at its own
 states, with their true Δd), imagines each plan's future with the trained dynamics, and
 fine-tunes the trained critic on those imagined futures beside the same rows' true futures.
-The fine-tuned critic is written where `offline_reflection/run.py --critic DIR` reads it.
+The fine-tuned critic is written where `offline_reflection/run.py --critic DIR` reads it. With
+`--set dynamics__gate_refusals=true` the futures are imagined behind the refusal gate, as the
+planner imagines them then.
 
-    python experiments/critic_imagined/run.py [--rows 4000] [--epochs 3] [--out DIR] \
+    python experiments/critic_imagined/run.py [--rows 4000] [--epochs 3] [--out DIR] [--results ROOT] \
         [--set dynamics__num_inference_steps=1]
 """
 
@@ -30,12 +32,13 @@ parser.add_argument("--epochs", type=int, default=3, help="fine-tuning epochs")
 parser.add_argument("--lr", type=float, default=3e-4, help="fine-tuning learning rate (cosine schedule)")
 parser.add_argument("--out", default="results/default/checkpoints/probe_critic_imagined",
                     help="where the imagined futures and the fine-tuned critic go (not committed)")
+parser.add_argument("--results", default="results", help="results root whose rollouts stage wrote the critic rows")
 parser.add_argument("--set", action="append", default=[], metavar="SECTION__FIELD=VALUE",
                     help="configuration override, repeatable (e.g. dynamics__num_inference_steps=1)")
 args = parser.parse_args()
 
 cfg = load_config("default", **dict(parse_override(item) for item in args.set))
-pipeline = Pipeline(cfg, "results")
+pipeline = Pipeline(cfg, args.results)
 out = Path(args.out)
 out.mkdir(parents=True, exist_ok=True)
 source = ImageDataset(pipeline.data_dir("rollouts") / "critic", "critic", columns=list(CRITIC_COLUMNS))
@@ -48,12 +51,14 @@ if futures_file.exists():
 else:
     dynamics, start, batch = pipeline.load_dynamics(), time.perf_counter(), 64
     imagined = np.stack([row["image"] for row in rows])  # (N, H, W, 3), advanced one plan step at a time
+    goals = np.stack([row["goal_image"] for row in rows])  # (N, H, W, 3): the refusal gate reads them
     generator = torch.Generator().manual_seed(cfg.seed)
     for depth in range(max(len(row["plan"]) for row in rows)):
         moving = [i for i, row in enumerate(rows) if depth < len(row["plan"])]  # plans cut at an episode's end stop
         for at in range(0, len(moving), batch):
             ids = moving[at:at + batch]
-            imagined[ids] = dynamics.imagine(imagined[ids], [rows[i]["plan"][depth] for i in ids], generator=generator)
+            imagined[ids] = dynamics.imagine(imagined[ids], [rows[i]["plan"][depth] for i in ids],
+                                             generator=generator, goal_images=goals[ids])
         print(f"depth {depth + 1}: {time.perf_counter() - start:.0f} s", flush=True)
     np.savez(futures_file, images=imagined)
 
