@@ -439,6 +439,7 @@ def with_added_fields(recorded: dict[str, Any]) -> dict[str, Any]:
             completed[section].setdefault(name, value)
     return completed
 
+
 # Scale presets: overrides of the defaults above, as "section.field" -> value.
 PRESETS: dict[str, dict[str, Any]] = {
     "smoke": {
