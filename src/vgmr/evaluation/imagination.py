@@ -156,12 +156,9 @@ def _diagnose_steps(seed: int, config: Config, models: dict[str, Any], per_task:
     from vgmr.agents.value_guided import ValueGuidedAgent  # agents sit above evaluation's helpers
 
     policy, critic, imagined = models["policy"], models["critic"], models["dynamics"]
-    task = generate_task(seed, level=config.env.level, config=0)
-    sim, perfectly_gated = SimDynamics(image_size=config.env.image_size), SimGatedDynamics(models["unet"])
-    sim.bind(task)
-    dynamics_of = {"sim": sim, "diffusion": imagined, PERFECT_GATE: perfectly_gated}
-    if PERFECT_GATE in futures:
-        perfectly_gated.bind(task)
+    sim = SimDynamics(image_size=config.env.image_size)
+    sim.bind(generate_task(seed, level=config.env.level, config=0))
+    dynamics_of = {"sim": sim, "diffusion": imagined, PERFECT_GATE: SimGatedDynamics(models["unet"], sim.env)}
     memory_off = dataclasses.replace(config.planner, avoid_refused=False, replay_observed=False, use_trigger=False)
     agents = {(value, kind): ValueGuidedAgent(policy, dynamics_of[kind], dataclasses.replace(memory_off, value=value),
                                               critic=critic)
@@ -180,9 +177,7 @@ def _diagnose_steps(seed: int, config: Config, models: dict[str, Any], per_task:
             reflected = reflection_counts(agent, step)
             counts.update({f"reflection_{value}_{kind}_{k}": v for k, v in reflected.items()})
         counts["states"] += 1
-    for dynamics in (sim, perfectly_gated):
-        if dynamics.env is not None:
-            dynamics.env.close()
+    sim.env.close()  # the perfect gate's too: it reads the same env
     return counts
 
 
@@ -198,9 +193,8 @@ def summarize(counts: Counter) -> dict[str, Any]:
             "refused_drawn_changed": share(f"{name}_refused_drawn_changed", f"{name}_refused"),
             "accepted_drawn_unchanged": share(f"{name}_accepted_drawn_unchanged", f"{name}_accepted"),
             "n_accepted": counts[f"{name}_accepted"], "n_refused": counts[f"{name}_refused"]}
-    for key in ("critic", f"critic_{PERFECT_GATE}"):
-        if f"{key}_pairs_true" not in counts and key != "critic":
-            continue  # the perfect gate's futures were not asked for
+    perfect_gate_asked = f"critic_{PERFECT_GATE}_pairs_true" in counts
+    for key in ("critic", *([f"critic_{PERFECT_GATE}"] if perfect_gate_asked else [])):
         result[key] = {
             "ranking_imagined": share(f"{key}_right_imagined", f"{key}_pairs_imagined"),
             "ranking_true": share(f"{key}_right_true", f"{key}_pairs_true"),

@@ -111,13 +111,22 @@ class SimGatedDynamics(SimDynamics):
         if states is None:
             raise ValueError("SimGatedDynamics.imagine needs the states behind the images (states=...)")
         accepted = np.array([after != before for after, before in zip(self.transition(states, actions), states)])
-        out = images.copy()  # (B, H, W, 3): a refused action changes nothing
-        if accepted.any():
-            keep = np.flatnonzero(accepted)
-            out[keep] = self.drawing.imagine(images[keep], [actions[i] for i in keep], [states[i] for i in keep],
-                                             generator=generator,
-                                             goal_images=None if goal_images is None else goal_images[keep])
-        return out
+        return imagine_accepted(self.drawing, accepted, images, actions, states, generator, goal_images)
+
+
+def imagine_accepted(drawing: Dynamics, accepted: np.ndarray, images: np.ndarray, actions: Sequence[str],
+                     states: Sequence[Any] | None = None, generator: torch.Generator | None = None,
+                     goal_images: np.ndarray | None = None) -> np.ndarray:
+    """`drawing`'s futures of the actions `accepted` (bool (B,)) lets through, and the image as it was
+    for the others: the env leaves the image unchanged after a refused action. What a refusal gate
+    imagines, whoever decides the refusals."""
+    out = images.copy()  # (B, H, W, 3)
+    if accepted.any():
+        keep = np.flatnonzero(accepted)
+        out[keep] = drawing.imagine(images[keep], [actions[i] for i in keep],
+                                    None if states is None else [states[i] for i in keep], generator=generator,
+                                    goal_images=None if goal_images is None else goal_images[keep])
+    return out
 
 
 def action_ids(actions: Sequence[str], device: torch.device) -> torch.Tensor:

@@ -27,7 +27,7 @@ from vgmr.config import ValidityConfig
 from vgmr.env import State, Task, parse_action
 from vgmr.env.rules import transition
 from vgmr.models.common import CheckpointedModule, resolve_device, seeded, to_float_images
-from vgmr.models.dynamics import ACTIONS, Dynamics, action_ids
+from vgmr.models.dynamics import ACTIONS, Dynamics, action_ids, imagine_accepted
 from vgmr.models.perception import Perception
 
 
@@ -119,10 +119,4 @@ class RefusalGate:
         if goal_images is None:
             raise ValueError("a refusal-gated dynamics model needs the goal images (goal_images=...)")
         accepted = self.accepts(images, goal_images, actions)  # (B,)
-        out = images.copy()  # (B, H, W, 3): a refused action changes nothing
-        if accepted.any():
-            keep = np.flatnonzero(accepted)
-            out[keep] = self.dynamics.imagine(images[keep], [actions[i] for i in keep],
-                                              None if states is None else [states[i] for i in keep],
-                                              generator=generator, goal_images=goal_images[keep])
-        return out
+        return imagine_accepted(self.dynamics, accepted, images, actions, states, generator, goal_images)
