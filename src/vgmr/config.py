@@ -86,6 +86,9 @@ class CriticConfig:
     plan_embedding_size: int = 16
     """size of the learned embedding of the plan's actions that the head reads beside the images; 0 reads the images
     alone, as the paper's critic does. The plan tells the critic what was done when the imagined future is blurred"""
+    reads_future: bool = True
+    """False: the current image stands in for the future one, so the critic values the plan from where it starts
+    (a Q-value) and an imagined future cannot mislead it; the paper's critic reads the imagined future"""
 
 
 @dataclass
@@ -423,6 +426,7 @@ class Config:
 
 
 ADDED_FIELDS: dict[str, Any] = {"data.n_validity_configs": 2, "validity.insert_threshold": 0.0,
+                                "critic.reads_future": True,
                                 **{f"{section}.precision": "float32" for section in TRAIN_SECTIONS}}
 """fields added after records were written (models trained, episodes run), with the value those records were made
 with: a record that lacks one was made with that value"""

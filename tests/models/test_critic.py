@@ -38,6 +38,18 @@ def test_an_images_only_critic_is_the_paper_s(cfg, images):
         assert critic(*batch).shape == (2,)
 
 
+def test_a_critic_that_does_not_read_futures_values_the_plan_from_the_current_image(cfg, images):
+    size = cfg.critic.image_size
+    current, goal = images(3, size), images(3, size)
+    futures = [images(3, size), images(3, size)]
+    reading = Critic(cfg.critic, seed=1).eval()
+    blind = Critic(dataclasses.replace(cfg.critic, reads_future=False), seed=1).eval()
+    with torch.no_grad():
+        assert not torch.equal(reading(current, futures[0], goal, PLANS), reading(current, futures[1], goal, PLANS))
+        assert torch.equal(blind(current, futures[0], goal, PLANS), blind(current, futures[1], goal, PLANS))
+        assert torch.equal(blind(current, futures[0], goal, PLANS), reading(current, current, goal, PLANS))
+
+
 def test_paper_widths_are_resnet34(tmp_path):
     from vgmr.config import load_config
 

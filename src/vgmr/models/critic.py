@@ -69,7 +69,11 @@ class Critic(CheckpointedModule):
                 plans: Sequence[Sequence[str]] | None = None) -> torch.Tensor:
         """Estimated Δd for each (current, future, goal[, plan]) of uint8 (B, H, W, 3) images, (B,).
 
+        A critic that does not read futures (`config.reads_future` False) reads the current image in their place.
+
         `plans` (B lists of action texts) is required when the critic reads plans."""
+        if not self.config.reads_future:  # the input keeps 9 channels, so a critic that reads futures fine-tunes
+            future_images = images
         x = torch.cat([to_float_images(batch, self.device) for batch in (images, future_images, goal_images)],
                       dim=1)  # (B, 9, H, W)
         features = self.resnet(pixel_values=x).pooler_output.flatten(1)  # (B, C)
