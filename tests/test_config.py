@@ -121,7 +121,7 @@ OUT_OF_RANGE = {
     "dynamics.image_size": 0, "dynamics.block_out_channels": [], "dynamics.layers_per_block": 0,
     "dynamics.num_train_timesteps": 0, "dynamics.num_inference_steps": 0, "dynamics.prediction_type": "noise",
     "dynamics.cond_dropout": 1.0, "dynamics.guidance_scale": 0.5, "dynamics.image_guidance_scale": 0.5,
-    "dynamics.dtype": "int8",
+    "dynamics.dtype": "int8", "dynamics.changed_weight": 0.5,
     "validity.image_size": 0, "validity.depths": [], "validity.hidden_sizes": [8, 0], "validity.embedding_size": 0,
     "validity.threshold": 0.0,
     "validity.insert_threshold": 1.0,

@@ -7,12 +7,16 @@ This probe fine-tunes the trained dynamics on those rollouts (the paper trains i
 on the policy's own data) with refusals made common: beside each row, with probability
 `--refused-rate`, a row of the same image, an action the env refuses there (an insertion when one is
 refused) and the same image as the next frame, which is what the env shows. The fine-tuned dynamics
-go where `experiments/perfect_gate/run.py --results ROOT` reads them.
+go where `experiments/perfect_gate/run.py --results ROOT` reads them. With `--changed-weight W` the
+pixels an action changes weigh W in the loss (`dynamics.changed_weight`): three steps ahead the UNet
+draws 22 % of the pieces a plan moves where it puts them (`experiments/imagined_boards`).
 
-    python experiments/dynamics_refusals/run.py --results ROOT [--refused-rate 0.3] [--epochs 1] [--lr 1e-4]
+    python experiments/dynamics_refusals/run.py --results ROOT [--refused-rate 0.3] [--changed-weight 1]
+        [--epochs 1] [--lr 1e-4]
 """
 
 import argparse
+import dataclasses
 import json
 
 import numpy as np
@@ -30,13 +34,15 @@ parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--results", required=True,
                     help="scratch results root: its rollouts stage wrote the dynamics rows; the dynamics go there")
 parser.add_argument("--refused-rate", type=float, default=0.3, help="share of rows given a refused twin")
+parser.add_argument("--changed-weight", type=float, default=1.0, help="loss weight of the changed pixels (>= 1)")
 parser.add_argument("--epochs", type=int, default=1, help="fine-tuning epochs")
 parser.add_argument("--lr", type=float, default=1e-4, help="fine-tuning learning rate (cosine schedule)")
 args = parser.parse_args()
 if not 0 <= args.refused_rate <= 1:
     parser.error(f"--refused-rate {args.refused_rate}; allowed: 0 to 1")
 
-cfg = load_config("default", dynamics__dtype="float32")  # float32 weights to train
+# float32 weights to train
+cfg = load_config("default", dynamics__dtype="float32", dynamics__changed_weight=args.changed_weight)
 pipeline = Pipeline(cfg, args.results)
 source = ImageDataset(pipeline.data_dir("rollouts") / "dynamics", "dynamics",
                       columns=[*DYNAMICS_COLUMNS, "task", "state"])
@@ -56,6 +62,7 @@ for index in range(len(source)):
 print(f"{len(rows)} rollout rows, {len(twins)} refused twins", flush=True)
 
 dynamics = pipeline.load_dynamics(gate=False)  # the shipped dynamics, until this probe has trained some in ROOT
+dynamics.config = dataclasses.replace(dynamics.config, changed_weight=args.changed_weight)
 
 
 def load(path):
@@ -64,6 +71,6 @@ def load(path):
 
 config = TrainConfig(lr=args.lr, schedule="cosine", max_epochs=args.epochs, batch_size=cfg.train_dynamics.batch_size)
 result = fit(DynamicsObjective(dynamics, cfg.seed), rows + twins, config, pipeline.checkpoint("dynamics"), stack_rows,
-             fingerprint=f"refusals-{args.refused_rate}-{args.epochs}-{args.lr}", save=dynamics.save_pretrained,
-             load=load, seed=cfg.seed, run_config=cfg)
+             fingerprint=f"refusals-{args.refused_rate}-{args.changed_weight}-{args.epochs}-{args.lr}",
+             save=dynamics.save_pretrained, load=load, seed=cfg.seed, run_config=cfg)
 print(result)

@@ -6,9 +6,11 @@ the vision stage's perception head where each piece is (`PLACEMENT_CLASSES`) in 
 rollout row's plan, in the same future blurred to the imagined futures' PSNR, and in the imagined
 future (the file `experiments/critic_imagined/run.py` wrote for all rows), against the true future
 state: over every piece of the task, and over the pieces the plan moves, where a copy of the
-current frame is wrong.
+current frame is wrong. Without `--imagined` it imagines the futures with ROOT's dynamics (trained, else
+shipped), behind the gate when `--set dynamics__gate_refusals=true` says so.
 
-    python experiments/imagined_boards/run.py --results ROOT --imagined FILE.npz [--tasks 30] [--sigma 1.83]
+    python experiments/imagined_boards/run.py --results ROOT [--imagined FILE.npz] [--tasks 30] [--sigma 1.83]
+        [--set dynamics__gate_refusals=true --set validity__insert_threshold=0.8] [--out FILE.json]
 """
 
 import argparse
@@ -17,9 +19,10 @@ import json
 import numpy as np
 import torch
 
-from vgmr.config import load_config
+from vgmr.config import load_config, parse_override
 from vgmr.data import ImageDataset
 from vgmr.env import COLORS, Expert, State, Task
+from vgmr.evaluation.validation import imagine_plans
 from vgmr.provenance import run_info, write_json_atomic
 from vgmr.training.augment import gaussian_blur
 from vgmr.training.pipeline import Pipeline
@@ -27,26 +30,35 @@ from vgmr.training.vision import perception_labels
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--results", required=True, help="results root whose rollouts stage wrote the critic rows")
-parser.add_argument("--imagined", required=True, help="the imagined futures of every row, in critic_imagined's order")
+parser.add_argument("--imagined", help="the imagined futures of every row, in critic_imagined's order "
+                                        "(default: imagine them with ROOT's dynamics)")
 parser.add_argument("--tasks", type=int, default=30, help="the rows of rollout tasks 0 to N - 1")
 parser.add_argument("--sigma", type=float, default=1.83, help="blur of the true futures, in pixels "
                     "(1.83: the imagined futures' median PSNR, critic_degraded)")
+parser.add_argument("--set", action="append", default=[], metavar="SECTION__FIELD=VALUE",
+                    help="configuration override, repeatable (e.g. dynamics__gate_refusals=true)")
 parser.add_argument("--out", help="write the metrics here as JSON, with the config and revision")
 args = parser.parse_args()
 
-cfg = load_config("default")
+cfg = load_config("default", **dict(parse_override(item) for item in args.set))
 pipeline = Pipeline(cfg, args.results)
-columns = ["task", "state", "future_state", "goal_image", "future_image"]
+columns = ["task", "state", "future_state", "image", "goal_image", "future_image", "plan"]
 source = ImageDataset(pipeline.data_dir("rollouts") / "critic", "critic", columns=columns)
 seeds = ImageDataset(pipeline.data_dir("rollouts") / "critic", "critic", columns=["task_seed"])  # no images: fast
 order = np.random.default_rng(cfg.seed).permutation(len(source))  # the row order critic_imagined imagined in
 kept = [at for at, index in enumerate(order) if seeds[int(index)]["task_seed"] < args.tasks]
 rows = [source[int(order[at])] for at in kept]
-imagined = np.load(args.imagined)["images"]  # (all rows, H, W, 3)
-if len(imagined) != len(source):
-    parser.error(f"--imagined holds {len(imagined)} futures; the rollouts hold {len(source)} rows: pass the file "
-                 "that `critic_imagined/run.py` wrote for all rows")
-imagined = imagined[kept]
+goals = np.stack([row["goal_image"] for row in rows])
+if args.imagined:
+    imagined = np.load(args.imagined)["images"]  # (all rows, H, W, 3)
+    if len(imagined) != len(source):
+        parser.error(f"--imagined holds {len(imagined)} futures; the rollouts hold {len(source)} rows: pass the "
+                     "file that `critic_imagined/run.py` wrote for all rows")
+    imagined = imagined[kept]
+else:
+    with torch.no_grad():
+        imagined = imagine_plans(pipeline.load_dynamics(), np.stack([row["image"] for row in rows]),
+                                 [row["plan"] for row in rows], batch_size=64, goal_images=goals)
 
 
 def placements(row: dict, key: str) -> np.ndarray:
@@ -61,7 +73,6 @@ moved = (truth != np.stack([placements(row, "state") for row in rows])) & (truth
 true = np.stack([row["future_image"] for row in rows])
 futures = {"true": true, f"true blurred (sigma {args.sigma})": gaussian_blur(true, args.sigma), "imagined": imagined}
 perception = pipeline.store.load_perception()
-goals = np.stack([row["goal_image"] for row in rows])
 metrics = {"rows": len(rows), "pieces": int((truth >= 0).sum()), "moved_pieces": int(moved.sum())}
 for name, images in futures.items():
     read = []
@@ -77,4 +88,4 @@ for name, images in futures.items():
           f"whole board {metrics[name]['whole_board']:.1%} of {len(rows)}", flush=True)
 if args.out:
     write_json_atomic(args.out, run_info(cfg, metrics=metrics, results=args.results, imagined=args.imagined,
-                                         tasks=args.tasks, sigma=args.sigma))
+                                         tasks=args.tasks, sigma=args.sigma, overrides=args.set))

@@ -176,6 +176,10 @@ class DynamicsConfig:
     the default size ignored its conditioning image above t = 300 and imagined noise (docs/changelog.md)"""
     cond_dropout: float = 0.1
     """probability that training replaces the action by the null action (enables guidance)"""
+    changed_weight: float = 1.0
+    """weight in the training loss of the pixels the action changes, against 1 for the others (the loss is
+    normalised by the mean weight). They are about 3 % of a frame, and three steps ahead the UNet draws 22 % of
+    the pieces a plan moves where it puts them (results/default/probes/)"""
     guidance_scale: float = 1.0
     """classifier-free guidance on the action; 1 turns it off (one UNet pass per step instead of two)"""
     image_guidance_scale: float = 1.5
@@ -426,7 +430,7 @@ class Config:
 
 
 ADDED_FIELDS: dict[str, Any] = {"data.n_validity_configs": 2, "validity.insert_threshold": 0.0,
-                                "critic.reads_future": True,
+                                "critic.reads_future": True, "dynamics.changed_weight": 1.0,
                                 **{f"{section}.precision": "float32" for section in TRAIN_SECTIONS}}
 """fields added after records were written (models trained, episodes run), with the value those records were made
 with: a record that lacks one was made with that value"""

@@ -84,6 +84,7 @@ BOUNDS: dict[str, Bound] = {
                                                  "num_inference_steps")},
     "dynamics.block_out_channels": _sizes(), "dynamics.prediction_type": _one_of(PREDICTION_TYPES),
     "dynamics.cond_dropout": _rate(high_open=True), "dynamics.guidance_scale": _at_least(1),
+    "dynamics.changed_weight": _at_least(1),
     "dynamics.image_guidance_scale": _at_least(1), "dynamics.dtype": _one_of(DTYPES),
     "validity.image_size": POSITIVE, "validity.depths": _sizes(), "validity.hidden_sizes": _sizes(),
     "validity.embedding_size": POSITIVE, "validity.threshold": _rate(low_open=True, high_open=True),

@@ -40,3 +40,17 @@ def test_imagine_plans_follows_each_plan_to_its_end():
     frames = imagine_plans(Shift(), np.zeros((3, 2, 2, 3), dtype=np.uint8), [["a"], ["a", "b", "c"], ["a", "b"]],
                            batch_size=2)
     assert frames[:, 0, 0, 0].tolist() == [1, 3, 2]
+
+
+class GoalShift:
+    """A dynamics that adds each row's goal pixel per action, as a gate reads the goal images."""
+
+    def imagine(self, images, actions, states=None, goal_images=None):
+        return images + goal_images
+
+
+def test_imagine_plans_hands_each_row_its_goal_image():
+    goals = np.arange(3, dtype=np.uint8)[:, None, None, None] * np.ones((3, 2, 2, 3), dtype=np.uint8)
+    frames = imagine_plans(GoalShift(), np.zeros((3, 2, 2, 3), dtype=np.uint8), [["a"], ["a", "b", "c"], ["a", "b"]],
+                           batch_size=2, goal_images=goals)
+    assert frames[:, 0, 0, 0].tolist() == [0, 3, 4]

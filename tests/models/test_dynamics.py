@@ -99,6 +99,21 @@ def test_overfits_one_batch(cfg, images, prediction_type, reduction):
     assert losses[-1] < losses[0] / reduction
 
 
+def test_the_pixels_an_action_changes_weigh_changed_weight_in_the_loss(cfg, images):
+    size = cfg.dynamics.image_size
+    current = images(2, size)
+    moved = current.copy()
+    moved[:, : size // 4] = 255 - moved[:, : size // 4]  # a quarter of each frame changes
+    plain = DiffusionDynamics(cfg.dynamics, seed=0)
+    heavy = DiffusionDynamics(dataclasses.replace(cfg.dynamics, changed_weight=5.0), seed=0)
+    actions = ["pick up red", "done"]
+    with torch.no_grad():
+        assert torch.equal(plain.loss(current, actions, current, generator(1)),
+                           heavy.loss(current, actions, current, generator(1)))  # nothing changed: weights all 1
+        assert not torch.allclose(plain.loss(current, actions, moved, generator(1)),
+                                  heavy.loss(current, actions, moved, generator(1)))
+
+
 def test_save_load_round_trip(dynamics, cfg, images, tmp_path):
     dynamics.save_pretrained(tmp_path / "dyn")
     loaded = DiffusionDynamics.from_pretrained(tmp_path / "dyn")

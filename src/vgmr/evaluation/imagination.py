@@ -35,11 +35,9 @@ from vgmr.env.rules import next_state
 from vgmr.evaluation.accuracy import ExpertStep, decision_kind, ranked_pairs, reflection_counts
 from vgmr.models import Context, Critic, Dynamics, SimDynamics, VLMPolicy
 from vgmr.models.common import seeded
-from vgmr.models.dynamics import SimGatedDynamics
+from vgmr.models.dynamics import CHANGED_LEVEL, SimGatedDynamics
 from vgmr.planner.search import imagine_paths
 
-CHANGED_LEVEL = 25
-"""a pixel counts as changed when a channel moves by more than this (of 255)"""
 CHANGED_SHARE = 0.01
 """an image counts as changed when more than this share of its pixels changed"""
 VALUES, FUTURES = ("oracle", "critic"), ("sim", "diffusion")

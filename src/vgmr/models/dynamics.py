@@ -38,6 +38,8 @@ from vgmr.models.common import (
 # action that classifier-free guidance contrasts with.
 ACTIONS: tuple[str, ...] = tuple(all_actions(COLORS))
 NULL_ACTION = len(ACTIONS)
+CHANGED_LEVEL = 25
+"""a pixel counts as changed when a channel moves by more than this (of 255)"""
 
 
 @runtime_checkable
@@ -195,7 +197,8 @@ class DiffusionDynamics:
         plus the predicted change) at random timesteps.
 
         With probability `cond_dropout` an action is replaced by the null action, which
-        teaches the unconditional prediction that classifier-free guidance needs.
+        teaches the unconditional prediction that classifier-free guidance needs. The pixels the
+        action changes weigh `changed_weight` each, the others 1.
         """
         current = to_float_images(images, self.device)  # (B, 3, H, W)
         target_images = to_float_images(next_images, self.device)  # (B, 3, H, W)
@@ -209,7 +212,11 @@ class DiffusionDynamics:
         target = {"epsilon": noise, "sample": target_images}.get(self.scheduler.config.prediction_type)
         if target is None:
             target = self.scheduler.get_velocity(target_images, noise, timesteps)
-        return F.mse_loss(prediction, target)
+        if self.config.changed_weight == 1:
+            return F.mse_loss(prediction, target)
+        changed = (target_images - current).abs().amax(1, keepdim=True) > 2 * CHANGED_LEVEL / 255  # (B, 1, H, W)
+        weights = 1 + (self.config.changed_weight - 1) * changed.float()  # (B, 1, H, W)
+        return (weights * (prediction - target) ** 2).mean() / weights.mean()
 
     @torch.no_grad()
     def imagine(self, images: np.ndarray, actions: Sequence[str], states: Sequence[Any] | None = None,
