@@ -21,6 +21,7 @@ import torch
 
 from vgmr.config import TrainConfig, load_config, parse_override
 from vgmr.data import ImageDataset
+from vgmr.evaluation.validation import imagine_plans
 from vgmr.models import Critic
 from vgmr.training.components import CRITIC_COLUMNS, CriticObjective, stack_rows
 from vgmr.training.loop import fit
@@ -49,17 +50,11 @@ futures_file = out / f"imagined_{args.rows}.npz"  # kept, so that a second fine-
 if futures_file.exists():
     imagined = np.load(futures_file)["images"]
 else:
-    dynamics, start, batch = pipeline.load_dynamics(), time.perf_counter(), 64
-    imagined = np.stack([row["image"] for row in rows])  # (N, H, W, 3), advanced one plan step at a time
-    goals = np.stack([row["goal_image"] for row in rows])  # (N, H, W, 3): the refusal gate reads them
-    generator = torch.Generator().manual_seed(cfg.seed)
-    for depth in range(max(len(row["plan"]) for row in rows)):
-        moving = [i for i, row in enumerate(rows) if depth < len(row["plan"])]  # plans cut at an episode's end stop
-        for at in range(0, len(moving), batch):
-            ids = moving[at:at + batch]
-            imagined[ids] = dynamics.imagine(imagined[ids], [rows[i]["plan"][depth] for i in ids],
-                                             generator=generator, goal_images=goals[ids])
-        print(f"depth {depth + 1}: {time.perf_counter() - start:.0f} s", flush=True)
+    start, goals = time.perf_counter(), np.stack([row["goal_image"] for row in rows])  # the refusal gate reads goals
+    imagined = imagine_plans(pipeline.load_dynamics(), np.stack([row["image"] for row in rows]),
+                             [row["plan"] for row in rows], batch_size=64, goal_images=goals,
+                             generator=torch.Generator().manual_seed(cfg.seed))
+    print(f"imagined in {time.perf_counter() - start:.0f} s", flush=True)
     np.savez(futures_file, images=imagined)
 
 # Each row twice: with its imagined future and with its true one, so the critic keeps reading both.

@@ -72,16 +72,19 @@ def psnr(imagined: np.ndarray, truth: np.ndarray) -> np.ndarray:
 
 
 def imagine_plans(dynamics: Dynamics, images: np.ndarray, plans: Sequence[Sequence[str]],
-                  batch_size: int = 32, goal_images: np.ndarray | None = None) -> np.ndarray:
+                  batch_size: int = 32, goal_images: np.ndarray | None = None,
+                  generator: torch.Generator | None = None) -> np.ndarray:
     """The frames after each plan, imagined step by step from `images` (rows whose plan has
-    ended keep their last frame). A refusal gate reads `goal_images` (one per row)."""
+    ended keep their last frame). A refusal gate reads `goal_images` (one per row); `generator`
+    draws the diffusion noise."""
     frames = images.copy()
+    noise = {} if generator is None else {"generator": generator}
     for depth in range(max(len(plan) for plan in plans)):
         active = [i for i, plan in enumerate(plans) if depth < len(plan)]
         for start in range(0, len(active), batch_size):
             rows = active[start:start + batch_size]
             goals = {} if goal_images is None else {"goal_images": goal_images[rows]}
-            frames[rows] = dynamics.imagine(frames[rows], [plans[i][depth] for i in rows], **goals)
+            frames[rows] = dynamics.imagine(frames[rows], [plans[i][depth] for i in rows], **goals, **noise)
     return frames
 
 
