@@ -3,14 +3,14 @@
 The validity model reads no order: at 0.5 it accepts 76 of the 119 insertions refused for the
 order at tuning closed-loop states (experiments/validity_gate). The vision stage's head reads the
 goal's dependency pairs (77 % on held-out boards) and the current placements (94 %);
-`Perception.insert_accept_probabilities` turns them into the probability that the env accepts an
+`Perception.accept_probabilities_by_order` turns them into the probability that the env accepts an
 insertion. On the planner's K first actions at the post-trained policy's closed-loop states (its
 top proposal executed, memory off), as experiments/validity_gate takes them, this probe scores
 every insertion with both models, per threshold: the refused insertions each passes (by reason:
 the order, or another) and the accepted ones it passes. The rule that sets
 `validity.insert_threshold`: the threshold of the highest balanced accuracy on `--split tuning`.
 
-    python experiments/perceived_order/run.py [--split tuning] [--tasks 30] [--out FILE.json]
+    python experiments/perceived_order/run.py [--split tuning] [--tasks 30] [--results ROOT] [--out FILE.json]
 """
 
 import argparse
@@ -33,12 +33,14 @@ parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.R
 parser.add_argument("--split", default="tuning", choices=("tuning", "heldout"))
 parser.add_argument("--tasks", type=int, default=30)
 parser.add_argument("--per-task", type=int, default=7)
+parser.add_argument("--results", default="results",
+                    help="results root: its trained models are read before the shipped ones")
 parser.add_argument("--out")
 args = parser.parse_args()
 torch.set_num_threads(1)
 
 cfg = load_config("default")
-store = CheckpointStore(cfg, "results")
+store = CheckpointStore(cfg, args.results)
 policy = store.load_policy("posttrain")
 validity, perception = store.load_validity().eval(), store.load_perception()
 
@@ -52,7 +54,7 @@ for seed in load_seeds(args.split)[:args.tasks]:
             continue
         images, goals = obs["image"][None][[0] * len(actions)], obs["goal_image"][None][[0] * len(actions)]
         for action, p_validity, p_perception in zip(actions, validity.accept_probabilities(images, goals, actions),
-                                                    perception.insert_accept_probabilities(images, goals, actions)):
+                                                    perception.accept_probabilities_by_order(images, goals, actions)):
             error = transition(task, state, parse_action(action))[1]
             why = ("accepted" if error is None else
                    "order" if "must go in after" in error or "blocks" in error else "other")

@@ -149,8 +149,13 @@ class ValidityConfig:
     hand upright, the goal's order allowing it: `vgmr.models.perception`) below which the gate keeps the current
     image, in place of the validity model, which does not read the order; 0: the validity model decides insertions
     too"""
+    order_pick_ups: bool = False
+    """with `insert_threshold` > 0, the perception head decides `pick up` as well, at the same threshold: an inserted
+    piece comes out only when no piece that must go in after it is in, an order the validity model does not read
+    either (most refused first actions it lets through are such pick-ups: experiments/gate_verdicts/run.py,
+    results/default/probes/README.md); off: the validity model decides pick-ups"""
 
-    INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = ("threshold", "insert_threshold")
+    INFERENCE_FIELDS: ClassVar[tuple[str, ...]] = ("threshold", "insert_threshold", "order_pick_ups")
 
 
 @dataclass
@@ -430,6 +435,7 @@ class Config:
 
 
 ADDED_FIELDS: dict[str, Any] = {"data.n_validity_configs": 2, "validity.insert_threshold": 0.0,
+                                "validity.order_pick_ups": False,
                                 "critic.reads_future": True, "dynamics.changed_weight": 1.0,
                                 **{f"{section}.precision": "float32" for section in TRAIN_SECTIONS}}
 """fields added after records were written (models trained, episodes run), with the value those records were made

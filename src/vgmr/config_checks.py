@@ -57,7 +57,7 @@ ABOVE_ZERO: Bound = (lambda v: v > 0), "> 0"
 
 FREE = {"vlm.pretrained_dir", "dynamics.pretrained_dir", "zero_shot.model", "planner.sigma", "planner.use_trigger",
         "planner.avoid_refused", "planner.replay_observed", "planner.never_confident_when_refused_or_tried",
-        "planner.batched", "dynamics.gate_refusals", "critic.reads_future"}
+        "planner.batched", "dynamics.gate_refusals", "critic.reads_future", "validity.order_pick_ups"}
 """fields any value of their type fits (paths, a name, a threshold on Δd, switches)"""
 
 TRAIN_BOUNDS: dict[str, Bound] = {

@@ -32,9 +32,9 @@ class _Reads(Perception):
         return before, placement, torch.zeros(n, c)
 
 
-def _accept(placements: dict[str, str], actions: list[str]) -> np.ndarray:
+def _accept(placements: dict[str, str], actions: list[str], pick_ups: bool = False) -> np.ndarray:
     images = np.zeros((len(actions), 8, 8, 3), dtype=np.uint8)
-    return _Reads(placements).insert_accept_probabilities(images, images, actions)
+    return _Reads(placements).accept_probabilities_by_order(images, images, actions, pick_ups=pick_ups)
 
 
 def test_an_insertion_needs_the_piece_upright_in_hand_and_the_order():
@@ -47,9 +47,23 @@ def test_an_insertion_needs_the_piece_upright_in_hand_and_the_order():
     assert _accept({"red": "inserted", "blue": "upright"}, ["insert blue"])[0] < 1e-6  # not in the hand
 
 
+def test_a_pick_up_needs_an_empty_hand_and_nothing_holding_the_piece_in():
+    def pick_up(placements, action):
+        return _accept(placements, [action], pick_ups=True)[0]
+
+    assert pick_up({"red": "inserted", "blue": "inserted"}, "pick up red") < 1e-6  # blue, in after red, holds it
+    assert pick_up({"red": "inserted", "blue": "upright"}, "pick up red") > 0.999
+    assert pick_up({"red": "inserted", "blue": "inserted"}, "pick up blue") > 0.999  # red goes in before: no hold
+    assert pick_up({"red": "upright", "blue": "upright"}, "pick up red") > 0.999  # on the table
+    assert pick_up({"red": "upright", "blue": "held upright"}, "pick up red") < 1e-6  # the hand is full
+    assert pick_up({"red": "inserted", "blue": "held lying"}, "pick up red") < 1e-6
+
+
 def test_other_actions_are_left_to_the_validity_model():
     said = _accept({"red": "upright", "blue": "held upright"}, ["pick up red", "insert blue", "done"])
     assert np.isnan(said[[0, 2]]).all() and said[1] < 1e-6
+    with_pick_ups = _accept({"red": "upright", "blue": "held upright"}, ["pick up red", "reorient blue"], pick_ups=True)
+    assert with_pick_ups[0] < 1e-6 and np.isnan(with_pick_ups[1])
 
 
 def test_a_saved_head_loads_as_a_perception_model(tmp_path):

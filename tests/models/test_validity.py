@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -101,13 +103,15 @@ def test_the_gate_keeps_the_image_where_the_action_is_refused(images):
 
 
 class _Insertions:
-    """A perception model that gives every insertion the same probability of being accepted."""
+    """A perception model that gives every insertion (and with `pick_ups` every pick-up) the same
+    probability of being accepted."""
 
     def __init__(self, probability):
         self.probability = probability
 
-    def insert_accept_probabilities(self, images, goal_images, actions):
-        return np.array([self.probability if a.startswith("insert") else np.nan for a in actions])
+    def accept_probabilities_by_order(self, images, goal_images, actions, pick_ups=False):
+        verbs = ("insert", "pick up") if pick_ups else ("insert",)
+        return np.array([self.probability if a.startswith(verbs) else np.nan for a in actions])
 
 
 def test_with_a_perception_model_the_gate_leaves_insertions_to_it(images):
@@ -118,6 +122,9 @@ def test_with_a_perception_model_the_gate_leaves_insertions_to_it(images):
     assert RefusalGate(_Shifts(), validity, _Insertions(0.3)).accepts(current, current, actions).tolist() == [
         False, True, False]
     assert RefusalGate(_Shifts(), validity).accepts(current, current, actions).tolist() == [False, True, True]
+    validity.config = dataclasses.replace(validity.config, order_pick_ups=True)
+    assert RefusalGate(_Shifts(), validity, _Insertions(0.3)).accepts(current, current, actions).tolist() == [
+        False, False, False]  # the pick-up is the perception head's to decide as well
 
 
 def test_round_trip(cfg, tmp_path, images):

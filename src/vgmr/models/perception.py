@@ -90,29 +90,37 @@ class Perception(torch.nn.Module):
         return self.head(self._tokens(batch["goal_image"]), self._tokens(batch["image"]))
 
     @torch.no_grad()
-    def insert_accept_probabilities(self, images: np.ndarray, goal_images: np.ndarray,
-                                    actions: Sequence[str]) -> np.ndarray:
+    def accept_probabilities_by_order(self, images: np.ndarray, goal_images: np.ndarray,
+                                    actions: Sequence[str], pick_ups: bool = False) -> np.ndarray:
         """float (B,): for `insert c`, the probability that the env accepts it (`vgmr.env.rules`): c is in
         the hand upright, no piece that must go in before c is out, and none that must go in after c
-        is in; NaN for other actions, on which this model has no say.
+        is in; with `pick_ups`, for `pick up c` as well: the hand is empty, and c is not inserted or no
+        piece that must go in after c is in (it would hold c in place). NaN for other actions, on which
+        this model has no say.
 
         Each other colour counts as far as it is a piece of the task (not "absent"); the readings
         are taken as independent."""
         out = np.full(len(actions), np.nan)
         parsed = [parse_action(action) for action in actions]
-        inserts = [i for i, action in enumerate(parsed) if action.verb == "insert"]
-        if not inserts:
+        verbs = ("insert", "pick up") if pick_ups else ("insert",)
+        asked = [i for i, action in enumerate(parsed) if action.verb in verbs]
+        if not asked:
             return out
-        before, placement, _ = self.predict({"goal_image": goal_images[inserts], "image": images[inserts]})
+        before, placement, _ = self.predict({"goal_image": goal_images[asked], "image": images[asked]})
         before = torch.sigmoid(before)  # (N, C, C)
         placement = torch.softmax(placement, -1)  # (N, C, 6)
         present = 1 - placement[..., PLACEMENT_CLASSES.index("absent")]  # (N, C)
         inside = placement[..., PLACEMENT_CLASSES.index("inserted")]  # (N, C)
         held_upright = placement[..., PLACEMENT_CLASSES.index("held upright")]  # (N, C)
-        for row, i in enumerate(inserts):
+        held = held_upright + placement[..., PLACEMENT_CLASSES.index("held lying")]  # (N, C)
+        for row, i in enumerate(asked):
             c = COLOR_INDEX[parsed[i].color]
-            predecessor_out = present[row] * before[row, :, c] * (1 - inside[row])  # (C,)
             successor_in = before[row, c, :] * inside[row]  # (C,)
+            if parsed[i].verb == "pick up":
+                free = torch.cat([1 - successor_in[:c], 1 - successor_in[c + 1:]]).prod()
+                out[i] = float((1 - held[row]).prod() * (1 - inside[row, c] * (1 - free)))
+                continue
+            predecessor_out = present[row] * before[row, :, c] * (1 - inside[row])  # (C,)
             allowed = (1 - predecessor_out) * (1 - successor_in)  # (C,)
             out[i] = float(held_upright[row, c] * torch.cat([allowed[:c], allowed[c + 1:]]).prod())
         return out

@@ -92,15 +92,21 @@ class ValidityModel(CheckpointedModule):
         return (losses * mask).sum() / mask.sum().clamp(min=1)
 
 
+def gate_verdicts(accepted: np.ndarray, by_order: np.ndarray, threshold: float) -> np.ndarray:
+    """bool (B,): the refusal gate's verdicts from the validity model's (`accepted`) and the perception
+    head's probabilities (`by_order`, NaN where it has no say), which win at `threshold`."""
+    return np.where(np.isnan(by_order), accepted, by_order >= threshold)
+
+
 class RefusalGate:
     """A learned dynamics model that imagines no change where `validity` says the env refuses the action.
 
     The env leaves the image as it was after a refused action; the gated model does the same for
     the actions its validity model calls refused, and asks `dynamics` only for the others. It
     needs the goal images (`imagine(..., goal_images=...)`), which show what the validity hinges on.
-    With `perception` (`vgmr.models.perception`), that model decides the insertions instead, at
-    `validity.config.insert_threshold`: it reads the order the pieces go in, which the validity
-    model does not.
+    With `perception` (`vgmr.models.perception`), that model decides the insertions instead (and,
+    with `validity.config.order_pick_ups`, the pick-ups), at `validity.config.insert_threshold`: it
+    reads the order the pieces go in, which the validity model does not.
     """
 
     def __init__(self, dynamics: Dynamics, validity: ValidityModel, perception: Perception | None = None):
@@ -110,8 +116,10 @@ class RefusalGate:
         """bool (B,): whether the gate lets the dynamics imagine each image's action."""
         accepted = self.validity.accepts(images, goal_images, actions)  # (B,)
         if self.perception is not None:
-            insert = self.perception.insert_accept_probabilities(images, goal_images, actions)  # (B,), NaN: no say
-            accepted = np.where(np.isnan(insert), accepted, insert >= self.validity.config.insert_threshold)
+            config = self.validity.config
+            by_order = self.perception.accept_probabilities_by_order(images, goal_images, actions,
+                                                                    pick_ups=config.order_pick_ups)  # (B,), NaN: no say
+            accepted = gate_verdicts(accepted, by_order, config.insert_threshold)
         return accepted
 
     def imagine(self, images: np.ndarray, actions: Sequence[str], states: Sequence[Any] | None = None,
