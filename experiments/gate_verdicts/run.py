@@ -59,15 +59,16 @@ for seed in load_seeds(args.split)[:args.tasks]:
             reasons.append("accepted" if error is None else
                            "order" if any(word in error for word in ("must go in after", "blocks", "holds it in"))
                            else "other")
-verbs, refused, by_validity, by_order = np.array(verbs), np.array(refused), np.array(by_validity), np.array(by_order)
+verbs, reasons = np.array(verbs, dtype=object), np.array(reasons, dtype=object)
+refused, by_validity, by_order = np.array(refused), np.array(by_validity), np.array(by_order)
 inserts_alone = np.where(verbs == "pick up", np.nan, by_order)
 print(f"{len(verbs)} first actions at {args.split} closed-loop states, {refused.sum()} refused "
-      f"({dict(Counter(zip(verbs[refused], np.array(reasons)[refused])))})")
+      f"({dict(Counter(f'{verb}, {why}' for verb, why in zip(verbs[refused], reasons[refused])))})")
 sweep = []
 for pick_ups, probabilities in ((False, inserts_alone), (True, by_order)):
     for threshold in THRESHOLDS:
         passed = gate_verdicts(by_validity, probabilities, threshold)
-        let_through = Counter(f"{verb}, {why}" for verb, why, p in zip(verbs[refused], np.array(reasons)[refused],
+        let_through = Counter(f"{verb}, {why}" for verb, why, p in zip(verbs[refused], reasons[refused],
                                                                       passed[refused]) if p)
         refused_passed, accepted_stopped = passed[refused].mean(), 1 - passed[~refused].mean()
         sweep.append({"pick_ups": pick_ups, "threshold": threshold, "refused_passed": float(refused_passed),
