@@ -91,7 +91,7 @@ class Perception(torch.nn.Module):
 
     @torch.no_grad()
     def accept_probabilities_by_order(self, images: np.ndarray, goal_images: np.ndarray,
-                                    actions: Sequence[str], pick_ups: bool = False) -> np.ndarray:
+                                      actions: Sequence[str], pick_ups: bool = False) -> np.ndarray:
         """float (B,): for `insert c`, the probability that the env accepts it (`vgmr.env.rules`): c is in
         the hand upright, no piece that must go in before c is out, and none that must go in after c
         is in; with `pick_ups`, for `pick up c` as well: the hand is empty, and c is not inserted or no
