@@ -19,7 +19,7 @@ import torch
 from vgmr.config import load_config
 from vgmr.env import parse_action
 from vgmr.env.rules import transition
-from vgmr.evaluation.imagination import first_actions, policy_steps
+from vgmr.evaluation.imagination import first_action_batches
 from vgmr.models import ValidityModel
 from vgmr.models.store import CheckpointStore
 from vgmr.provenance import run_info, write_json_atomic
@@ -49,16 +49,13 @@ store = CheckpointStore(cfg, "results")
 policy = store.load_policy("posttrain")
 validity = (ValidityModel.from_pretrained(args.validity) if args.validity else store.load_validity()).eval()
 scores, accepted, reasons = [], [], []
-for seed in load_seeds(args.split)[:args.tasks]:
-    for step in policy_steps(policy, seed, cfg, args.per_task):
-        obs, task, state = step.obs, step.obs["task"], step.obs["state"]
-        actions = first_actions(policy, step, cfg.planner.num_paths)
-        repeat = [0] * len(actions)
-        scores += validity.accept_probabilities(obs["image"][None][repeat], obs["goal_image"][None][repeat],
-                                                actions).tolist()
-        errors = [transition(task, state, parse_action(action))[1] for action in actions]
-        accepted += [error is None for error in errors]
-        reasons += ["accepted" if error is None else reason(error) for error in errors]
+for batch in first_action_batches(policy, load_seeds(args.split)[:args.tasks], cfg, args.per_task,
+                                  cfg.planner.num_paths):
+    task, state = batch.step.obs["task"], batch.step.obs["state"]
+    scores += validity.accept_probabilities(batch.images, batch.goals, batch.actions).tolist()
+    errors = [transition(task, state, parse_action(action))[1] for action in batch.actions]
+    accepted += [error is None for error in errors]
+    reasons += ["accepted" if error is None else reason(error) for error in errors]
 scores, accepted = np.array(scores), np.array(accepted)
 
 by_reason = Counter()

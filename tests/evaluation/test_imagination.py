@@ -11,6 +11,8 @@ from vgmr.evaluation.imagination import (
     PERFECT_GATE,
     changed,
     diagnose_task,
+    first_action_batches,
+    first_actions,
     policy_steps,
     summarize,
     table,
@@ -39,6 +41,19 @@ def test_the_policy_s_own_states_are_labelled_by_the_expert(smoke):
     assert 1 <= len(steps) <= 4
     assert [len(s.history) for s in steps] == sorted(len(s.history) for s in steps)  # in the episode's order
     assert all(s.obs["task"] == generate_task(0, level=cfg.env.level) for s in steps)
+
+
+def test_first_action_batches_are_the_planner_s_first_actions_at_each_seed_s_states_in_order(smoke):
+    cfg, policy, _ = smoke
+    batches = list(first_action_batches(policy, [1, 0], cfg, per_task=2, width=3))
+    expected = policy_steps(policy, 1, cfg, per_task=2) + policy_steps(policy, 0, cfg, per_task=2)
+    assert [b.step.obs["task"] for b in batches] == [s.obs["task"] for s in expected]  # seed 1's states first
+    assert [b.step.history for b in batches] == [s.history for s in expected]
+    for batch in batches:
+        assert batch.actions == first_actions(policy, batch.step, 3) and len(batch.actions) == 3
+        for stacked, single in ((batch.images, batch.step.obs["image"]), (batch.goals, batch.step.obs["goal_image"])):
+            assert stacked.shape == (3, *single.shape) and stacked.dtype == np.uint8
+            assert (stacked == single).all()
 
 
 def test_true_futures_read_as_imagined_ones_when_the_dynamics_are_the_simulator(smoke):

@@ -19,12 +19,15 @@ gate could give at best, against the UNet's drawing of the accepted actions.
 
 `diagnose_task` does one task and returns raw counts, so that tasks can be split over processes;
 `summarize` turns the merged counts into the metrics and `table` into readable lines.
+`first_action_batches` gives the same states' first actions, batched, to the probes that score them
+(experiments/validity_gate, perceived_order, gate_verdicts).
 """
 
 from __future__ import annotations
 
 import dataclasses
 from collections import Counter
+from collections.abc import Iterable, Iterator
 from typing import Any
 
 import numpy as np
@@ -61,6 +64,32 @@ def first_actions(policy: VLMPolicy, step: ExpertStep, width: int) -> list[str]:
     """The planner's first actions at `step`: the policy's `width` best proposals, best first."""
     context = Context(step.obs["goal_image"], step.obs["image"], step.history, step.obs["colors"])
     return policy.propose([context], width=width)[0].actions
+
+
+@dataclasses.dataclass(frozen=True)
+class FirstActions:
+    """The planner's first actions at one closed-loop state, with the inputs a batched model scores them on."""
+
+    step: ExpertStep
+    actions: list[str]
+    """`first_actions` at `step`, best first"""
+    images: np.ndarray
+    """uint8 (K, H, W, 3): the state's image once per action"""
+    goals: np.ndarray
+    """uint8 (K, H, W, 3): the goal image once per action"""
+
+
+def first_action_batches(policy: VLMPolicy, seeds: Iterable[int], config: Config, per_task: int,
+                         width: int) -> Iterator[FirstActions]:
+    """For each of `seeds` in turn, the policy's closed-loop states (`policy_steps`) and, at each, the
+    planner's `width` first actions with the state's image and goal image stacked once per action. Lazy: a
+    state's actions are proposed only when the caller asks for it, after it has scored the state before."""
+    for seed in seeds:
+        for step in policy_steps(policy, seed, config, per_task):
+            actions = first_actions(policy, step, width)
+            images = np.repeat(step.obs["image"][None], len(actions), axis=0)  # (K, H, W, 3)
+            goals = np.repeat(step.obs["goal_image"][None], len(actions), axis=0)  # (K, H, W, 3)
+            yield FirstActions(step, actions, images, goals)
 
 
 def evenly_spread(steps: list[ExpertStep], count: int) -> list[ExpertStep]:
