@@ -127,7 +127,7 @@ OUT_OF_RANGE = {
     "validity.insert_threshold": 1.0,
     **{f"data.{name}": 0 for name in ("n_train_tasks", "n_configs", "n_perception_tasks", "n_rollout_tasks",
                                       "n_rollout_configs", "horizon", "shard_size", "n_validity_tasks",
-                                      "n_validity_configs", "n_trigger_tasks")},
+                                      "n_validity_configs", "n_trigger_tasks", "n_gate_boards")},
     **{f"data.{name}": 1.5 for name in ("branch_rate", "p_learner", "describe_rate", "plan_noise_rate")},
     **{f"data.{name}": 1.0 for name in ("demo_failure_rate", "demo_noise_rate", "demo_retry_rate",
                                         "branch_failure_rate", "validity_noise_rate")},

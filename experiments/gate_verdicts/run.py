@@ -9,7 +9,8 @@ it deciding insertions alone or pick-ups as well (`validity.order_pick_ups`): th
 let through, by verb and reason, and the accepted ones stopped. The rule that sets
 `validity.insert_threshold` with pick-ups: the highest balanced accuracy on `--split tuning`.
 
-    python experiments/gate_verdicts/run.py [--split tuning] [--tasks 30] [--results ROOT] [--out FILE.json]
+    python experiments/gate_verdicts/run.py [--split tuning] [--tasks 30] [--head gate_perception|vision]
+        [--results ROOT] [--out FILE.json]
 """
 
 import argparse
@@ -21,7 +22,7 @@ import torch
 from vgmr.config import load_config
 from vgmr.env import parse_action
 from vgmr.env.rules import transition
-from vgmr.evaluation.imagination import first_actions, policy_steps
+from vgmr.evaluation.imagination import first_action_batches
 from vgmr.models.store import CheckpointStore
 from vgmr.models.validity import gate_verdicts
 from vgmr.provenance import run_info, write_json_atomic
@@ -35,6 +36,8 @@ parser.add_argument("--tasks", type=int, default=30)
 parser.add_argument("--per-task", type=int, default=7)
 parser.add_argument("--results", default="results",
                     help="results root: its trained models are read before the shipped ones")
+parser.add_argument("--head", default="gate_perception", choices=("gate_perception", "vision"),
+                    help="whose perception head: the refusal gate's, or the vision stage's it was trained further from")
 parser.add_argument("--out")
 args = parser.parse_args()
 torch.set_num_threads(2)
@@ -42,23 +45,22 @@ torch.set_num_threads(2)
 cfg = load_config("default")
 store = CheckpointStore(cfg, args.results)
 policy = store.load_policy("posttrain")
-validity, perception = store.load_validity().eval(), store.load_perception()
+validity, perception = store.load_validity().eval(), store.load_perception(args.head)
 
 verbs, reasons, refused, by_validity, by_order = [], [], [], [], []
-for seed in load_seeds(args.split)[:args.tasks]:
-    for step in policy_steps(policy, seed, cfg, args.per_task):
-        obs, task, state = step.obs, step.obs["task"], step.obs["state"]
-        actions = first_actions(policy, step, cfg.planner.num_paths)
-        images, goals = obs["image"][None][[0] * len(actions)], obs["goal_image"][None][[0] * len(actions)]
-        by_validity += list(validity.accepts(images, goals, actions))
-        by_order += list(perception.accept_probabilities_by_order(images, goals, actions, pick_ups=True))
-        for action in actions:
-            error = transition(task, state, parse_action(action))[1]
-            verbs.append(parse_action(action).verb)
-            refused.append(error is not None)
-            reasons.append("accepted" if error is None else
-                           "order" if any(word in error for word in ("must go in after", "blocks", "holds it in"))
-                           else "other")
+for batch in first_action_batches(policy, load_seeds(args.split)[:args.tasks], cfg, args.per_task,
+                                  cfg.planner.num_paths):
+    task, state = batch.step.obs["task"], batch.step.obs["state"]
+    by_validity += list(validity.accepts(batch.images, batch.goals, batch.actions))
+    by_order += list(perception.accept_probabilities_by_order(batch.images, batch.goals, batch.actions,
+                                                              pick_ups=True))
+    for action in batch.actions:
+        error = transition(task, state, parse_action(action))[1]
+        verbs.append(parse_action(action).verb)
+        refused.append(error is not None)
+        reasons.append("accepted" if error is None else
+                       "order" if any(word in error for word in ("must go in after", "blocks", "holds it in"))
+                       else "other")
 verbs, reasons = np.array(verbs, dtype=object), np.array(reasons, dtype=object)
 refused, by_validity, by_order = np.array(refused), np.array(by_validity), np.array(by_order)
 inserts_alone = np.where(verbs == "pick up", np.nan, by_order)
@@ -81,5 +83,6 @@ best = max((row for row in sweep if row["pick_ups"]), key=lambda row: row["balan
 print(f"with pick-ups: highest balanced accuracy at threshold {best['threshold']}")
 if args.out:
     write_json_atomic(args.out, run_info(cfg, split=args.split, tasks=args.tasks, per_task=args.per_task,
+                                         head=args.head,
                                          results=args.results, actions=len(verbs), refused=int(refused.sum()),
                                          sweep=sweep, best_threshold=best["threshold"]))

@@ -72,7 +72,7 @@ truth = np.stack([placements(row, "future_state") for row in rows])  # (N, C)
 moved = (truth != np.stack([placements(row, "state") for row in rows])) & (truth >= 0)  # (N, C)
 true = np.stack([row["future_image"] for row in rows])
 futures = {"true": true, f"true blurred (sigma {args.sigma})": gaussian_blur(true, args.sigma), "imagined": imagined}
-perception = pipeline.store.load_perception()
+perception = pipeline.store.load_perception("vision")
 metrics = {"rows": len(rows), "pieces": int((truth >= 0).sum()), "moved_pieces": int(moved.sum())}
 for name, images in futures.items():
     read = []

@@ -10,7 +10,8 @@ every insertion with both models, per threshold: the refused insertions each pas
 the order, or another) and the accepted ones it passes. The rule that sets
 `validity.insert_threshold`: the threshold of the highest balanced accuracy on `--split tuning`.
 
-    python experiments/perceived_order/run.py [--split tuning] [--tasks 30] [--results ROOT] [--out FILE.json]
+    python experiments/perceived_order/run.py [--split tuning] [--tasks 30] [--head gate_perception|vision]
+        [--results ROOT] [--out FILE.json]
 """
 
 import argparse
@@ -22,7 +23,7 @@ import torch
 from vgmr.config import load_config
 from vgmr.env import parse_action
 from vgmr.env.rules import transition
-from vgmr.evaluation.imagination import first_actions, policy_steps
+from vgmr.evaluation.imagination import first_action_batches
 from vgmr.models.store import CheckpointStore
 from vgmr.provenance import run_info, write_json_atomic
 from vgmr.seeds import load_seeds
@@ -35,6 +36,8 @@ parser.add_argument("--tasks", type=int, default=30)
 parser.add_argument("--per-task", type=int, default=7)
 parser.add_argument("--results", default="results",
                     help="results root: its trained models are read before the shipped ones")
+parser.add_argument("--head", default="vision", choices=("gate_perception", "vision"),
+                    help="whose perception head: the refusal gate's, or the vision stage's it was trained further from")
 parser.add_argument("--out")
 args = parser.parse_args()
 torch.set_num_threads(1)
@@ -42,23 +45,23 @@ torch.set_num_threads(1)
 cfg = load_config("default")
 store = CheckpointStore(cfg, args.results)
 policy = store.load_policy("posttrain")
-validity, perception = store.load_validity().eval(), store.load_perception()
+validity, perception = store.load_validity().eval(), store.load_perception(args.head)
 
 rows = []
-for seed in load_seeds(args.split)[:args.tasks]:
-    for step in policy_steps(policy, seed, cfg, args.per_task):
-        obs, task, state = step.obs, step.obs["task"], step.obs["state"]
-        actions = [action for action in first_actions(policy, step, cfg.planner.num_paths)
-                   if parse_action(action).verb == "insert"]
-        if not actions:
-            continue
-        images, goals = obs["image"][None][[0] * len(actions)], obs["goal_image"][None][[0] * len(actions)]
-        for action, p_validity, p_perception in zip(actions, validity.accept_probabilities(images, goals, actions),
-                                                    perception.accept_probabilities_by_order(images, goals, actions)):
-            error = transition(task, state, parse_action(action))[1]
-            why = ("accepted" if error is None else
-                   "order" if "must go in after" in error or "blocks" in error else "other")
-            rows.append({"why": why, "validity": float(p_validity), "perception": float(p_perception)})
+for batch in first_action_batches(policy, load_seeds(args.split)[:args.tasks], cfg, args.per_task,
+                                  cfg.planner.num_paths):
+    task, state = batch.step.obs["task"], batch.step.obs["state"]
+    inserts = [parse_action(action).verb == "insert" for action in batch.actions]
+    actions = [action for action, insert in zip(batch.actions, inserts) if insert]
+    if not actions:
+        continue
+    images, goals = batch.images[inserts], batch.goals[inserts]  # (insertions, H, W, 3) each
+    for action, p_validity, p_perception in zip(actions, validity.accept_probabilities(images, goals, actions),
+                                                perception.accept_probabilities_by_order(images, goals, actions)):
+        error = transition(task, state, parse_action(action))[1]
+        why = ("accepted" if error is None else
+               "order" if "must go in after" in error or "blocks" in error else "other")
+        rows.append({"why": why, "validity": float(p_validity), "perception": float(p_perception)})
 
 counts = Counter(row["why"] for row in rows)
 print(f"{len(rows)} insertions among the first actions at {args.split} closed-loop states ({dict(counts)})")
@@ -79,6 +82,7 @@ best = max((row for row in sweep if row["model"] == "perception"), key=lambda ro
 print(f"perception: highest balanced accuracy at threshold {best['threshold']}")
 if args.out:
     write_json_atomic(args.out, run_info(cfg, split=args.split, tasks=args.tasks, per_task=args.per_task,
+                                         head=args.head,
                                          counts=dict(counts), sweep=sweep, best_threshold=best["threshold"],
                                          mean_probabilities={m: float(np.mean([r[m] for r in rows]))
                                                              for m in ("validity", "perception")}))

@@ -378,8 +378,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=collect)
     p = commands.add_parser("train", help="make training stages up to date under results/<scale>/ (resumes)")
     p.add_argument("stage",
-                   help="demos, vision, pretrain, rollouts, posttrain, reflectvlm, critic, trigger, dynamics, validity "
-                        "or all")
+                   help="demos, vision, pretrain, rollouts, posttrain, reflectvlm, critic, trigger, dynamics, "
+                        "validity, gate_perception or all")
     _common(p)
     p.set_defaults(run=train)
     p = commands.add_parser("reproduce", help="data, training, evaluation and every figure in a run folder of "
@@ -412,7 +412,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=status)
     p = commands.add_parser("ship",
                             help="copy finished trained models into checkpoints/<scale>/ (what a clone runs from)")
-    p.add_argument("stage", help="vision, pretrain, posttrain, reflectvlm, critic, trigger, dynamics, validity or all")
+    p.add_argument("stage", help="vision, pretrain, posttrain, reflectvlm, critic, trigger, dynamics, validity, "
+                   "gate_perception or all")
     _common(p)
     p.set_defaults(run=ship)
     p = commands.add_parser("eval", help="evaluate a method on task seeds; one CSV row per episode (resumes)")

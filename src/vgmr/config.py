@@ -224,6 +224,12 @@ class DataConfig:
     n_validity_tasks: int = 500
     """boards whose noisy expert episodes (validity_noise_rate) train the validity model, with each state's
     held-piece variant (`vgmr.data.validity`): the first train seeds outside the tuning and held-out ones"""
+    n_gate_boards: int = 10000
+    """boards beyond seeds/ (task seeds from 2000 up, skipping any listed there), one state each, the initial one of
+    configuration 0, on which the gate's perception head (the `gate_perception` stage) is trained further: each
+    brings a goal image the vision stage never saw, and the goal's order is what the head must read
+    (experiments/gate_perception/run.py: 77 % of held-out boards' dependency pairs after the vision stage, 84 %
+    after 10,000 more boards)"""
     n_validity_configs: int = 2
     """initial configurations per validity board, 0 .. n_validity_configs-1; the configurations of a board share
     its goal image and its dependencies, which are what the model must learn to read"""
@@ -421,6 +427,11 @@ class Config:
     """the trigger (eq. 6)"""
     train_validity: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3, schedule="cosine", max_epochs=5))
     """the validity model (BCE over the task's actions at every stored state)"""
+    # Three epochs over the vision stage's boards and n_gate_boards more (about 15 minutes on 2 cores).
+    train_gate_perception: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3, schedule="cosine",
+                                                                                   max_epochs=3))
+    """the gate's perception head: the vision stage's tower and head trained further on its boards and
+    data.n_gate_boards more (`vgmr.training.vision.train_gate_perception`); only the refusal gate reads it"""
     # Its one epoch takes 1-2 hours on a 2-core CPU: a checkpoint every 200 steps bounds what an
     # interrupted run loses to those steps (a resumed epoch replays the same order).
     train_dynamics: TrainConfig = field(default_factory=lambda: TrainConfig(batch_size=32, lr=2e-4, max_epochs=1,
@@ -480,6 +491,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "validity.hidden_sizes": [8, 8, 16, 16], "validity.embedding_size": 8, "validity.depths": [1, 1, 1, 1],
         "data.n_validity_tasks": 4, "train_validity.batch_size": 8, "train_validity.max_epochs": 2,
         "data.n_trigger_tasks": 4,
+        "data.n_gate_boards": 4, "train_gate_perception.batch_size": 8, "train_gate_perception.max_epochs": 2,
         "data.horizon": 2, "planner.num_paths": 2, "planner.mcts_simulations": 4,
     },
     "default": {},

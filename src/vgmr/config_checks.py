@@ -28,7 +28,7 @@ DESCRIBE_SOURCES = ("demos", "perception")
 TRIGGER_INPUTS = ("hidden", "confidence", "hidden+confidence")
 TRIGGER_LABELS = ("optimal", "expert")
 TRAIN_SECTIONS = ("train_vision", "train_policy", "train_posttrain", "train_critic", "train_trigger", "train_dynamics",
-                  "train_validity")
+                  "train_validity", "train_gate_perception")
 
 Bound = tuple[Callable[[Any], bool], str]
 
@@ -91,7 +91,7 @@ BOUNDS: dict[str, Bound] = {
     "validity.insert_threshold": _rate(high_open=True),
     **{f"data.{name}": POSITIVE for name in ("n_train_tasks", "n_configs", "n_perception_tasks", "n_rollout_tasks",
                                              "n_rollout_configs", "horizon", "shard_size", "n_validity_tasks",
-                                             "n_validity_configs", "n_trigger_tasks")},
+                                             "n_validity_configs", "n_trigger_tasks", "n_gate_boards")},
     **{f"data.{name}": _rate() for name in ("branch_rate", "p_learner", "describe_rate", "plan_noise_rate")},
     **{f"data.{name}": _rate(high_open=True) for name in ("demo_failure_rate", "demo_noise_rate", "demo_retry_rate",
                                                           "branch_failure_rate", "validity_noise_rate")},

@@ -4,22 +4,26 @@ import json
 
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from vgmr.agents.catalogue import agent_record
 from vgmr.config import load_config
 from vgmr.data import DataError, ImageDataset, load_manifest
 from vgmr.models import RefusalGate
 from vgmr.models.common import CONFIG_FILE
+from vgmr.models.perception import HEAD_FILE
+from vgmr.seeds import load_seeds
 from vgmr.training.pipeline import STAGES, Pipeline
 from vgmr.training.policy import seeded_share
 
 
 def test_every_stage_leaves_its_output_with_config_and_revision(trained):
-    for name in ("vision", "pretrain", "posttrain", "reflectvlm", "critic", "trigger", "dynamics"):
+    for name in ("vision", "pretrain", "posttrain", "reflectvlm", "critic", "trigger", "dynamics", "validity",
+                 "gate_perception"):
         done = json.loads((trained.checkpoint(name) / "done.json").read_text())
         assert done["config"]["scale"] == "smoke" and done["git_revision"]
         assert (trained.checkpoint(name) / "best").is_dir() and (trained.checkpoint(name) / "metrics.csv").exists()
-    for name in ("demos", "perception", "rollouts"):
+    for name in ("demos", "perception", "rollouts", "validity", "gate_boards"):
         assert (trained.data_dir(name) / "manifest.json").exists()
 
 
@@ -46,7 +50,9 @@ def test_inference_settings_retrain_nothing_and_reach_the_loaded_models(trained)
     gated = retuned.load_dynamics()
     assert isinstance(gated, RefusalGate) and gated.validity.config.threshold == 0.7
     assert gated.validity.config.insert_threshold == 0.6 and gated.perception is not None  # it decides insertions
-    assert set(agent_record("ours", "diffusion", retuned.store)["models"]) >= {"validity", "vision"}
+    assert set(agent_record("ours", "diffusion", retuned.store)["models"]) >= {"validity", "gate_perception"}
+    gate_head = load_file(str(trained.checkpoint("gate_perception") / "best" / HEAD_FILE))
+    assert all(torch.equal(gated.perception.head.state_dict()[name], value) for name, value in gate_head.items())
     assert not isinstance(Pipeline(load_config("smoke", dynamics__gate_refusals=False), trained.root.parent)
                           .load_dynamics(), RefusalGate)
     dynamics = gated.dynamics
@@ -171,8 +177,8 @@ def test_the_closed_loop_diagnostics_read_the_trigger_on_the_episodes_they_play(
 def test_the_training_record_lists_every_stage_with_its_time(trained):
     record = json.loads(trained.write_record().read_text())
     assert set(record["stages"]) == {"data/demos", "data/perception", "data/rollouts", "data/trigger",
-                                     "data/validity", "vision", "pretrain", "posttrain", "reflectvlm", "critic",
-                                     "trigger", "dynamics", "validity"}
+                                     "data/validity", "data/gate_boards", "vision", "pretrain", "posttrain",
+                                     "reflectvlm", "critic", "trigger", "dynamics", "validity", "gate_perception"}
     pretrain = record["stages"]["pretrain"]
     assert pretrain["seconds"] > 0 and len(pretrain["epochs"]) == pretrain["result"]["epochs"] == 2
     assert record["stages"]["data/demos"]["rows"]["demos"] > 0 and record["git_revision"]
@@ -190,8 +196,10 @@ def test_the_vision_stage_is_skipped_when_asked_or_when_a_llava_is_loaded(tmp_pa
     for overrides in ({"train_vision__max_epochs": 0}, {"vlm__pretrained_dir": str(tmp_path / "llava")}):
         pipeline = Pipeline(load_config("smoke", data__describe_source="demos", **overrides), results=tmp_path)
         pipeline.run("vision")  # needs no data: it has nothing to do
+        pipeline.run("gate_perception")  # nor the gate's head, which is trained further from it
         assert not pipeline.uses_vision_stage()
         assert not pipeline.checkpoint("vision").exists() and not pipeline.data_dir("perception").exists()
+        assert not pipeline.checkpoint("gate_perception").exists() and not pipeline.data_dir("gate_boards").exists()
 
 
 def test_post_training_replays_a_seeded_share_of_the_pre_training_examples(trained):
@@ -220,3 +228,17 @@ def test_describe_examples_come_from_the_vision_stage_s_boards_when_asked(traine
 
     demos = Pipeline(load_config("smoke", data__describe_source="demos"), results=trained.root.parent)
     assert described_rows(trained) == rows("perception") != rows("demos") == described_rows(demos)
+
+
+def test_the_gate_head_is_trained_further_from_the_vision_stage_on_boards_outside_seeds(trained):
+    seeds = trained.gate_board_seeds()
+    listed = {seed for split in ("train", "tuning", "heldout", "eval") for seed in load_seeds(split)}
+    assert len(seeds) == trained.config.data.n_gate_boards and seeds == sorted(seeds) and not listed & set(seeds)
+    boards = ImageDataset(trained.data_dir("gate_boards") / "boards", "boards", columns=["task_seed", "step"])
+    assert [boards[i]["task_seed"] for i in range(len(boards))] == seeds
+    perception_rows = load_manifest(trained.data_dir("perception"))["rows"]["demos"]
+    done = json.loads((trained.checkpoint("gate_perception") / "done.json").read_text())
+    assert done["n_train"] + done["n_val"] == perception_rows + len(seeds)
+    vision, gate = (load_file(str(trained.checkpoint(stage) / "best" / HEAD_FILE))
+                    for stage in ("vision", "gate_perception"))
+    assert any(not torch.equal(vision[name], gate[name]) for name in vision)  # trained further, not a copy

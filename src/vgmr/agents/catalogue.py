@@ -47,10 +47,10 @@ class MethodSpec:
     def planner_config(self, base: PlannerConfig) -> PlannerConfig:
         return dataclasses.replace(base, **self.planner)
 
-    def stages(self, base: PlannerConfig, dynamics: str, gate_refusals: bool, gate_reads_insertions: bool) -> list[str]:
+    def stages(self, base: PlannerConfig, dynamics: str, gate_refusals: bool, gate_reads_order: bool) -> list[str]:
         """The training stages whose checkpoints the agent loads (the validity model's with the
-        diffusion dynamics when `gate_refusals`, and the vision stage's perception head when the gate
-        asks it about insertions)."""
+        diffusion dynamics when `gate_refusals`, and the gate's perception head when the gate asks it
+        about the goal's order)."""
         planner = self.planner_config(base)
         value_guided = self.build is _value_guided
         diffusion = self.imagines and dynamics == "diffusion"
@@ -60,7 +60,7 @@ class MethodSpec:
             *(["trigger"] if value_guided and planner.use_trigger else []),
             *(["dynamics"] if diffusion else []),
             *(["validity"] if diffusion and gate_refusals else []),
-            *(["vision"] if diffusion and gate_refusals and gate_reads_insertions else []),
+            *(["gate_perception"] if diffusion and gate_refusals and gate_reads_order else []),
         ]
 
 
@@ -151,7 +151,8 @@ def build_agent(method: str, dynamics: str, store: CheckpointStore, seed: int = 
 
 # The config section of each stage's model (its inference fields reach the loaded model).
 MODEL_SECTIONS = {"pretrain": "vlm", "posttrain": "vlm", "reflectvlm": "vlm", "critic": "critic",
-                  "trigger": "trigger", "dynamics": "dynamics", "validity": "validity", "vision": "vlm"}
+                  "trigger": "trigger", "dynamics": "dynamics", "validity": "validity", "vision": "vlm",
+                  "gate_perception": "vlm"}
 
 
 def agent_record(method: str, dynamics: str, store: CheckpointStore, seed: int = 0) -> dict:

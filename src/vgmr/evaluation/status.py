@@ -46,6 +46,7 @@ STAGE_INPUTS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "dynamics": ((*_ENV, *_ROLLOUTS, "dynamics", "train_dynamics"), ("pretrain",)),
     "validity": ((*_ENV, "data.n_validity_tasks", "data.n_validity_configs", "data.validity_noise_rate", "validity",
                   "train_validity"), ()),
+    "gate_perception": ((*_ENV, *_PERCEPTION, "data.n_gate_boards", "vlm", "train_gate_perception"), ("vision",)),
 }
 
 
@@ -113,7 +114,7 @@ def report(store: CheckpointStore, episodes: Path) -> tuple[str, bool]:
     stages, files = stage_status(store), episode_status(store, episodes)
     lines = [f"models of {store.config.scale} (trained under {store.trained_root}, else shipped under "
              f"{store.shipped_root}):"]
-    lines += [f"  {stage:<11} {value}" for stage, value in stages.items()]
+    lines += [f"  {stage:<15} {value}" for stage, value in stages.items()]
     lines += [f"episodes in {episodes}:"]
     lines += [f"  {name:<40} {value}" for name, value in files.items()] or ["  none"]
     current = all(v.startswith("current") for v in (*stages.values(), *files.values()))

@@ -117,8 +117,9 @@ class CheckpointStore:
         gate = self.config.dynamics.gate_refusals if gate is None else gate
         if not gate:
             return dynamics
-        reads_insertions = self.config.validity.insert_threshold > 0
-        return RefusalGate(dynamics, self.load_validity(), self.load_perception() if reads_insertions else None)
+        reads_order = self.config.validity.insert_threshold > 0
+        return RefusalGate(dynamics, self.load_validity(), self.load_perception("gate_perception") if reads_order
+                           else None)
 
     def load_validity(self) -> ValidityModel:
         """The trained validity model, deciding at this configuration's threshold."""
@@ -126,9 +127,12 @@ class CheckpointStore:
         model.config = with_inference_fields(model.config, self.config.validity)
         return model
 
-    def load_perception(self) -> Perception:
-        """The vision stage's tower and perception head (`vgmr.models.perception`)."""
-        return self._load("vision", lambda best: Perception.from_pretrained(best, self.config.vlm))
+    def load_perception(self, stage: str) -> Perception:
+        """A vision tower and perception head (`vgmr.models.perception`): the refusal gate's ("gate_perception"),
+        or the vision stage's, which the policies start from ("vision")."""
+        if stage not in ("gate_perception", "vision"):
+            raise ValueError(f"stage={stage!r}; allowed: 'gate_perception', 'vision'")
+        return self._load(stage, lambda best: Perception.from_pretrained(best, self.config.vlm))
 
     def _load(self, stage: str, loader: Callable[[Path], T]) -> T:
         """`loader(best)` after checking that every weight file of `best/` holds finite values; a

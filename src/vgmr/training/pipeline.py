@@ -13,6 +13,10 @@
     dynamics   diffusion next-frame model on all transitions           checkpoints/dynamics
     validity   noisy expert episodes on more boards, and which actions  data/validity,
                the env accepts at each of their states                  checkpoints/validity
+    gate_perception
+               one state of many more boards, and the vision stage's   data/gate_boards,
+               tower and head trained further on them and its boards:  checkpoints/gate_perception
+               what the refusal gate asks about the goal's order
 
 Every stage is skipped when its output is up to date (same fingerprint: its
 config sections and its inputs' fingerprints) and resumes when interrupted.
@@ -23,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import itertools
 import json
 import time
 from collections.abc import Callable, Collection
@@ -34,6 +39,7 @@ from torch.utils.data import ConcatDataset, Dataset
 
 from vgmr.config import Config, train_section_fields, training_fields
 from vgmr.data import DataError, check_params, collect_demos, collect_rollouts, load_manifest
+from vgmr.data.gate_boards import FIRST_SEED, collect_gate_boards
 from vgmr.data.rollouts import PolicyCandidates
 from vgmr.data.validity import collect_boards
 from vgmr.errors import read_json
@@ -46,11 +52,12 @@ from vgmr.seeds import load_seeds
 from vgmr.training import components
 from vgmr.training.loop import is_up_to_date, read_metrics
 from vgmr.training.policy import SceneExamples, examples, seeded_share, train_policy
-from vgmr.training.vision import train_vision
+from vgmr.training.vision import train_gate_perception, train_vision
 
 STAGES = ("demos", "vision", "pretrain", "rollouts", "posttrain", "reflectvlm", "critic", "trigger", "dynamics",
-          "validity")
-MODEL_STAGES = ("vision", "pretrain", "posttrain", "reflectvlm", "critic", "trigger", "dynamics", "validity")
+          "validity", "gate_perception")
+MODEL_STAGES = ("vision", "pretrain", "posttrain", "reflectvlm", "critic", "trigger", "dynamics", "validity",
+                "gate_perception")
 """the stages that train a model (the others collect data)"""
 
 
@@ -99,7 +106,7 @@ class Pipeline:
 
     def load_vision(self) -> Perception:
         """The pre-trained vision tower with its perception head (the vision stage must have finished)."""
-        return self.store.load_perception()
+        return self.store.load_perception("vision")
 
     def load_critic(self) -> Critic:
         return self.store.load_critic()
@@ -132,7 +139,7 @@ class Pipeline:
         the git revision that made it. A small file to commit beside the results; left as it is
         when no stage changed."""
         record = {}
-        for name in ("demos", "perception", "rollouts", "trigger", "validity"):
+        for name in ("demos", "perception", "rollouts", "trigger", "validity", "gate_boards"):
             manifest = self.data_dir(name) / "manifest.json"
             if manifest.exists():
                 data = read_json(manifest, f"run `vgmr train {name}` again to rewrite it")
@@ -341,3 +348,29 @@ class Pipeline:
         return collect_boards(seeds, data.n_validity_configs, self.data_dir("validity"), level=env.level,
                               image_size=env.image_size, noise_rate=data.validity_noise_rate, max_steps=env.max_steps,
                               shard_size=data.shard_size, seed=self.config.seed)
+
+    def _gate_perception(self) -> None:
+        cfg = self.config
+        if not self.uses_vision_stage():
+            return  # a loaded LLaVA has no perception head to train further; the gate does without one
+        self.collect_perception()
+        self.collect_gate_boards()
+        key = fingerprint("gate_perception", *self._settings("vlm", "train_gate_perception"), cfg.seed,
+                          self._data_fingerprint("perception"), self._data_fingerprint("gate_boards"),
+                          self.model_fingerprint("vision"))
+        sources = [(self.data_dir("perception") / "demos", "demos"),
+                   (self.data_dir("gate_boards") / "boards", "boards")]
+        train_gate_perception(cfg.vlm, self.store.stage_dir("vision") / "best", sources, cfg.train_gate_perception,
+                              self.checkpoint("gate_perception"), key, seed=cfg.seed, run_config=cfg)
+
+    def gate_board_seeds(self) -> list[int]:
+        """The first `data.n_gate_boards` task seeds from `FIRST_SEED` up that no file of seeds/ lists."""
+        reserved = {seed for split in ("train", "tuning", "heldout", "eval") for seed in load_seeds(split)}
+        free = (seed for seed in itertools.count(FIRST_SEED) if seed not in reserved)
+        return list(itertools.islice(free, self.config.data.n_gate_boards))
+
+    def collect_gate_boards(self) -> dict:
+        """The initial state of configuration 0 of every `gate_board_seeds` board (`vgmr.data.gate_boards`)."""
+        env = self.config.env
+        return collect_gate_boards(self.gate_board_seeds(), self.data_dir("gate_boards"), level=env.level,
+                                   image_size=env.image_size, shard_size=self.config.data.shard_size)

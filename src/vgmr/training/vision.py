@@ -29,9 +29,9 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
-from torch.utils.data import Dataset
+from torch.utils.data import ConcatDataset, Dataset
 
-from vgmr.config import TrainConfig
+from vgmr.config import TrainConfig, VLMConfig
 from vgmr.data import ImageDataset
 from vgmr.env import COLORS, Expert, State, Task
 from vgmr.models import VLMPolicy
@@ -72,10 +72,11 @@ def _expert(task_json: str) -> Expert:
 
 
 class PerceptionExamples(Dataset):
-    """The demonstrations' (goal image, current image) pairs with `perception_labels`."""
+    """The (goal image, current image) pairs of `source`'s rows of `kind` (the demos, or boards) with
+    `perception_labels`."""
 
-    def __init__(self, source: str | Path):
-        self.rows = ImageDataset(source, "demos", columns=("task", "state", "goal_image", "image"))
+    def __init__(self, source: str | Path, kind: str = "demos"):
+        self.rows = ImageDataset(source, kind, columns=("task", "state", "goal_image", "image"))
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -136,3 +137,15 @@ def train_vision(policy: VLMPolicy, source: str | Path, config: TrainConfig, out
         objective = PerceptionObjective(policy)
     return fit(objective, PerceptionExamples(source), config, out_dir, collate, fingerprint,
                save=objective.save_pretrained, load=objective.load_pretrained, seed=seed, run_config=run_config)
+
+
+def train_gate_perception(vlm: VLMConfig, vision: str | Path, sources: list[tuple[str | Path, str]],
+                          config: TrainConfig, out_dir: str | Path, fingerprint: str, seed: int = 0,
+                          run_config: Any = None) -> FitResult:
+    """Fit the vision stage's tower and head (its checkpoint `vision`) further on the rows of `sources`,
+    (folder, kind) pairs: the refusal gate's perception head (`vgmr.data.gate_boards` says why)."""
+    objective = PerceptionObjective(VLMPolicy(vlm))
+    objective.load_pretrained(vision)  # every weight: the tower and the head
+    examples = ConcatDataset([PerceptionExamples(source, kind) for source, kind in sources])
+    return fit(objective, examples, config, out_dir, collate, fingerprint, save=objective.save_pretrained,
+               load=objective.load_pretrained, seed=seed, run_config=run_config)
