@@ -229,7 +229,7 @@ class DataConfig:
     configuration 0, on which the gate's perception head (the `gate_perception` stage) is trained further: each
     brings a goal image the vision stage never saw, and the goal's order is what the head must read
     (experiments/gate_perception/run.py: 77 % of held-out boards' dependency pairs after the vision stage, 84 %
-    after 10,000 more boards)"""
+    after 10,000 more boards); 0: the vision stage's boards alone (76 %)"""
     n_validity_configs: int = 2
     """initial configurations per validity board, 0 .. n_validity_configs-1; the configurations of a board share
     its goal image and its dependencies, which are what the model must learn to read"""

@@ -1,6 +1,7 @@
 """The whole training pipeline at smoke scale: every stage runs, resumes and is skipped when up to date."""
 
 import json
+import shutil
 
 import pytest
 import torch
@@ -242,3 +243,13 @@ def test_the_gate_head_is_trained_further_from_the_vision_stage_on_boards_outsid
     vision, gate = (load_file(str(trained.checkpoint(stage) / "best" / HEAD_FILE))
                     for stage in ("vision", "gate_perception"))
     assert any(not torch.equal(vision[name], gate[name]) for name in vision)  # trained further, not a copy
+
+
+def test_without_more_boards_the_gate_head_is_trained_further_on_the_vision_stage_s_boards(trained, tmp_path):
+    for part in ("data/perception", "checkpoints/vision"):
+        shutil.copytree(trained.root / part, tmp_path / "smoke" / part)
+    pipeline = Pipeline(load_config("smoke", data__n_gate_boards=0), results=tmp_path)
+    pipeline.run("gate_perception")
+    done = json.loads((pipeline.checkpoint("gate_perception") / "done.json").read_text())
+    assert done["n_train"] + done["n_val"] == load_manifest(trained.data_dir("perception"))["rows"]["demos"]
+    assert load_manifest(pipeline.data_dir("gate_boards"))["rows"] == {"boards": 0}

@@ -358,8 +358,9 @@ class Pipeline:
         key = fingerprint("gate_perception", *self._settings("vlm", "train_gate_perception"), cfg.seed,
                           self._data_fingerprint("perception"), self._data_fingerprint("gate_boards"),
                           self.model_fingerprint("vision"))
-        sources = [(self.data_dir("perception") / "demos", "demos"),
-                   (self.data_dir("gate_boards") / "boards", "boards")]
+        sources = [(self.data_dir("perception") / "demos", "demos")]
+        if cfg.data.n_gate_boards:  # an empty collection has no shard to read
+            sources.append((self.data_dir("gate_boards") / "boards", "boards"))
         train_gate_perception(cfg.vlm, self.store.stage_dir("vision") / "best", sources, cfg.train_gate_perception,
                               self.checkpoint("gate_perception"), key, seed=cfg.seed, run_config=cfg)
 
