@@ -145,7 +145,7 @@ class ValidityConfig:
     of the highest balanced accuracy on the planner's first actions at tuning tasks' closed-loop states
     (experiments/validity_gate/run.py, results/default/probes/validity_gate/)"""
     insert_threshold: float = 0.0
-    """for an insertion, the probability of "accepted" read by the vision stage's perception head (the piece in the
+    """for an insertion, the probability of "accepted" read by the gate_perception stage's head (the piece in the
     hand upright, the goal's order allowing it: `vgmr.models.perception`) below which the gate keeps the current
     image, in place of the validity model, which does not read the order; 0: the validity model decides insertions
     too"""

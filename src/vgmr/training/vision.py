@@ -16,7 +16,8 @@ state (`perception_labels`):
 The heads carry the labels: VLM pre-training starts from the tower alone
 (`VLMPolicy.load_vision_tower`) and trains it further with the rest of the model, while the
 tower as trained here and its head stay a model of their own (`vgmr.models.perception`), which
-the refusal gate can ask about insertions.
+`train_gate_perception` trains further on more boards for the refusal gate to ask about the
+goal's order.
 """
 
 from __future__ import annotations
