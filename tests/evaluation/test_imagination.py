@@ -74,7 +74,9 @@ def test_true_futures_read_as_imagined_ones_when_the_dynamics_are_the_simulator(
     for key in ("reflection_oracle_sim", "reflection_critic_diffusion"):
         r = metrics[key]
         assert r["reflected_optimal"] - r["proposal_optimal"] == pytest.approx(r["fixed"] - r["broke"])
-    assert len(table(metrics)) == 10
+    feedback = metrics["feedback_sensitivity"]  # read on the plans of the search on true futures
+    assert feedback["n_plans"] == metrics["states"] * cfg.planner.num_paths
+    assert len(table(metrics)) == 11
 
 
 def test_behind_a_perfect_gate_the_simulator_s_drawings_value_and_reflect_as_the_simulator(smoke):
@@ -91,7 +93,7 @@ def test_behind_a_perfect_gate_the_simulator_s_drawings_value_and_reflect_as_the
     assert perfectly_gated["refused_paths"] > 0  # the smoke policy proposes refused actions
     assert perfectly_gated == {k.removeprefix("critic_"): v for k, v in counts.items()
                                if k.startswith("critic_") and not k.startswith(f"critic_{PERFECT_GATE}")}
-    assert len(table(metrics)) == 14 and sum("perfect gate" in line for line in table(metrics)) == 1
+    assert len(table(metrics)) == 15 and sum("perfect gate" in line for line in table(metrics)) == 1
     sim.env.close()
 
 
@@ -106,3 +108,22 @@ def test_a_task_s_counts_do_not_depend_on_what_ran_before_it(smoke):
         torch.manual_seed(before)
         counts.append(diagnose_task(0, cfg, models, per_task=2))
     assert counts[0]["critic_refused_estimate_sum"] != 0 and counts[0] == counts[1]  # the critic reads the noise
+
+
+def test_both_values_and_the_critic_s_counts_read_one_search_a_state(smoke):
+    """The diffusion futures of a state are imagined once: the oracle and the critic reflect on the same
+    paths that the critic's ranking reads."""
+    cfg, policy, critic = smoke
+
+    class CountingDynamics(DiffusionDynamics):
+        calls = 0
+
+        def imagine(self, *args, **kwargs):
+            CountingDynamics.calls += 1
+            return super().imagine(*args, **kwargs)
+
+    dynamics = CountingDynamics(cfg.dynamics, seed=0)
+    counts = diagnose_task(0, cfg, {"policy": policy, "critic": critic, "unet": dynamics, "dynamics": dynamics},
+                           per_task=2)
+    # a state: its first actions once for the UNet and once behind the gate, then one step a depth of the search
+    assert CountingDynamics.calls == counts["states"] * (2 + cfg.planner.horizon)

@@ -141,8 +141,8 @@ def test_the_validate_command_writes_every_model_s_metrics(trained, tmp_path):
     report = json.loads((trained.root / "validation.json").read_text())
     metrics = report["metrics"]
     assert report["git_revision"] and set(metrics) == {"pretrain", "posttrain", "reflectvlm", "closed_loop",
-                                                      "feedback_sensitivity", "describe_pretrain", "describe_posttrain",
-                                                      "vision", "critic", "trigger", "dynamics", "trigger_closed_loop"}
+                                                      "describe_pretrain", "describe_posttrain", "vision", "critic",
+                                                      "trigger", "dynamics", "trigger_closed_loop"}
     assert all(0 <= value <= 1 for value in metrics["vision"].values() if value == value)  # nan: no blockers
     assert metrics["describe_pretrain"]["n"] == metrics["pretrain"]["n_held"] + metrics["pretrain"]["n_pick"] + \
         metrics["pretrain"]["n_unblock"]
@@ -152,6 +152,9 @@ def test_the_validate_command_writes_every_model_s_metrics(trained, tmp_path):
     for value in ("oracle", "critic"):
         for futures in ("sim", "diffusion"):
             assert 0 <= closed_loop[f"reflection_{value}_{futures}"]["reflected_optimal"] <= 1
+    feedback = closed_loop["feedback_sensitivity"]  # the K plans of each state's search on true futures
+    assert feedback["n_plans"] == closed_loop["states"] * trained.config.planner.num_paths
+    assert all(0 <= feedback[f"repeat_at_{v:+d}"] <= 1 for v in (trained.config.planner.horizon, 0))
     assert 0 <= metrics["trigger"]["precision"] <= 1 and 0 <= metrics["trigger"]["recall"] <= 1
     trigger = metrics["trigger_closed_loop"]  # every state of the task's closed-loop episode
     assert trigger["tasks"] == 1 and trigger["states"] >= closed_loop["states"]

@@ -116,7 +116,20 @@ class ValueGuidedAgent(RemembersEpisode):
     def _reflect(self, obs: dict[str, Any], context: Context, proposal: Proposal, refused: set[str],
                  seconds: dict[str, float]) -> Reflection:
         """Search from the proposal's candidates, then decode the K reflect contexts together."""
-        paths, advantages, reflect = self._search(obs, context, proposal, seconds)
+        return self.reflect_on(obs, context, self.search(obs, context, proposal, seconds), refused, seconds)
+
+    def reflect_on(self, obs: dict[str, Any], context: Context, paths: list[ImaginedPath],
+                   refused: set[str] = frozenset(), seconds: dict[str, float] | None = None) -> Reflection:
+        """Value the imagined `paths` and decode their K reflect contexts together: a reflection after
+        its search, so that several values can reflect on one search (`vgmr.evaluation.imagination`)."""
+        seconds = {} if seconds is None else seconds
+        with timed(seconds, "critic"):
+            advantages = self.advantages(obs, paths)
+        reflect = [
+            Context(context.goal_image, context.image, context.history, context.colors,
+                    plan=path.actions, delta_d=float(adv))
+            for path, adv in zip(paths, advantages)
+        ]
         with timed(seconds, "decode"):
             decoded = self._decide(reflect, advantages)
         # A refused answer starts no path: take the best path's first action instead.
@@ -146,26 +159,19 @@ class ValueGuidedAgent(RemembersEpisode):
             tokens=self.policy.tokenizer.convert_ids_to_tokens(allowed),
             path_probs=torch.softmax(masked, dim=-1)[:, allowed].numpy(), aggregated=aggregated[allowed].numpy())
 
-    def _search(self, obs: dict[str, Any], context: Context, proposal: Proposal,
-                seconds: dict[str, float]) -> tuple[list[ImaginedPath], np.ndarray, list[Context]]:
-        """The K imagined paths from the proposal, their Δd, and the K reflect contexts."""
+    def search(self, obs: dict[str, Any], context: Context, proposal: Proposal,
+               seconds: dict[str, float] | None = None) -> list[ImaginedPath]:
+        """The K paths imagined from the proposal's candidates by the agent's dynamics (the episode's
+        observed transitions replayed, with `replay_observed`)."""
         task, state = (obs.get("task"), obs.get("state")) if self.needs_state else (None, None)
         if self.needs_state and (task is None or state is None):
             raise ValueError("simulator dynamics and the oracle value need obs['task'] and obs['state']")
         if isinstance(self.dynamics, SimDynamics):
             self.dynamics.bind(task)
         dynamics = Replaying(self.dynamics, self.observed) if self.config.replay_observed else self.dynamics
-        with timed(seconds, "imagine"):
-            paths = imagine_paths(self.policy, dynamics, context, proposal, self.config.num_paths,
-                                  self.config.beam_width, self.config.horizon, task, state, self.config.batched)
-        with timed(seconds, "critic"):
-            advantages = self.advantages(obs, paths)
-        reflect = [
-            Context(context.goal_image, context.image, context.history, context.colors,
-                    plan=path.actions, delta_d=float(adv))
-            for path, adv in zip(paths, advantages)
-        ]
-        return paths, advantages, reflect
+        with timed({} if seconds is None else seconds, "imagine"):
+            return imagine_paths(self.policy, dynamics, context, proposal, self.config.num_paths,
+                                 self.config.beam_width, self.config.horizon, task, state, self.config.batched)
 
     def advantages(self, obs: dict[str, Any], paths: list[ImaginedPath]) -> np.ndarray:
         """Δd of each path: the critic's estimate, or d(s_t) - d(s_{t+H}) from the simulator.
@@ -222,11 +228,18 @@ class ValueGuidedAgent(RemembersEpisode):
 
     def _finish(self, action: str, info: dict[str, Any], obs: dict[str, Any]) -> tuple[str, dict[str, Any]]:
         """Fall back to the proposal when the decoded text is not a well-formed action."""
-        try:
-            parse_action(action, list(obs["colors"]))
-        except ActionParseError as error:
-            info["fallback"] = f"{error}; executing the proposal instead"
-            action = info["proposed"]
-        info["final"] = action
-        return action, info
+        final, fallback = executable(action, info["proposed"], obs["colors"])
+        if fallback:
+            info["fallback"] = fallback
+        info["final"] = final
+        return final, info
+
+
+def executable(action: str, proposed: str, colors: list[str]) -> tuple[str, str | None]:
+    """The action a step executes: `action` when it is well formed, else the proposal, with why."""
+    try:
+        parse_action(action, list(colors))
+    except ActionParseError as error:
+        return proposed, f"{error}; executing the proposal instead"
+    return action, None
 

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from vgmr.agents.value_guided import ValueGuidedAgent
-from vgmr.env import AssemblyEnv, Expert, State, generate_task
+from vgmr.env import AssemblyEnv, Expert, State, Task, generate_task
 from vgmr.env.rules import next_state
 from vgmr.evaluation.harness import one_step_advantage
 from vgmr.models import Context, VLMPolicy, describe_scene
@@ -90,21 +90,19 @@ def proposal_accuracy(policy: VLMPolicy, seeds: Iterable[int], n_configs: int, l
     return {**_shares(right, total), **optimal_shares, **{f"n_{kind}": total[kind] for kind in KINDS}}
 
 
-def reflection_counts(agent: ValueGuidedAgent, step: ExpertStep) -> Counter:
-    """What one reflection at `step` made of its proposal: counts of `n` (1), `proposal_optimal` and
+def reflection_counts(task: Task, state: State, proposed: str, final: str) -> Counter:
+    """What one reflection at `state` made of its proposal: counts of `n` (1), `proposal_optimal` and
     `reflected_optimal` (one step closer to the goal, as the expert's action is), `broke` (an optimal
-    proposal replaced by a non-optimal action) and `fixed` (the reverse). Build `agent` with
-    use_trigger=False."""
-    return _reflect(agent, step)[1]
+    proposal replaced by a non-optimal action) and `fixed` (the reverse)."""
+    expert = Expert(task)
+    was, now = (one_step_advantage(task, expert, state, action) == 1 for action in (proposed, final))
+    return Counter(n=1, proposal_optimal=was, reflected_optimal=now, broke=was and not now, fixed=now and not was)
 
 
 def _reflect(agent: ValueGuidedAgent, step: ExpertStep) -> tuple[dict[str, Any], Counter]:
     """The agent's step info at `step`, and `reflection_counts` of it."""
     _, info = agent.act(step.obs, step.history)
-    task, state = step.obs["task"], step.obs["state"]
-    expert = Expert(task)
-    was, now = (one_step_advantage(task, expert, state, info[key]) == 1 for key in ("proposed", "final"))
-    return info, Counter(n=1, proposal_optimal=was, reflected_optimal=now, broke=was and not now, fixed=now and not was)
+    return info, reflection_counts(step.obs["task"], step.obs["state"], info["proposed"], info["final"])
 
 
 def reflection_accuracy(agent: ValueGuidedAgent, steps: Iterable[ExpertStep]) -> dict[str, float]:
@@ -167,21 +165,34 @@ def ranked_pairs(estimates: list[float], truth: list[int]) -> Counter:
 
 def feedback_sensitivity(agent: ValueGuidedAgent, seeds: Iterable[int], n_configs: int, level: str = "hard",
                          image_size: int = 96, max_states: int | None = None) -> dict[str, float]:
-    """Does the reflect prompt read its feedback? For the agent's K plans at each expert state,
-    the share of answers that equal the plan's first action when the feedback says Δd = +H,
-    0 and -H ("repeat_at_<value>"). A prompt that ignores its feedback repeats the plan alike
-    at every value; one that reads it repeats at +H and departs at -H."""
-    horizon, repeats, n = agent.config.horizon, Counter(), 0
+    """Does the reflect prompt read its feedback? `feedback_counts` of the agent's K plans at each
+    expert state, as shares (`feedback_shares`)."""
+    counts = Counter()
     for step in islice(expert_steps(seeds, n_configs, level, image_size), max_states):
         _, info = agent.act(step.obs, step.history)
         base = Context(step.obs["goal_image"], step.obs["image"], step.history, step.obs["colors"])
-        for value in (horizon, 0, -horizon):
-            contexts = [Context(base.goal_image, base.image, base.history, base.colors, plan=plan, delta_d=value)
-                        for plan in info["plans"]]
-            answers = [p.actions[0] for p in agent.policy.propose(contexts, width=1)]
-            repeats[value] += sum(answer == plan[0] for answer, plan in zip(answers, info["plans"]))
-        n += len(info["plans"])
-    return {**{f"repeat_at_{value:+d}": repeats[value] / max(n, 1) for value in (horizon, 0, -horizon)}, "n_plans": n}
+        counts.update(feedback_counts(agent.policy, base, info["plans"], agent.config.horizon))
+    return feedback_shares(counts)
+
+
+def feedback_counts(policy: VLMPolicy, context: Context, plans: list[list[str]], horizon: int) -> Counter:
+    """For each plan at `context`, whether the reflect prompt's answer repeats the plan's first action
+    when the feedback says Δd = +H, 0 and -H ("repeat_at_<value>"), and how many plans ("n_plans").
+    A prompt that ignores its feedback repeats the plan alike at every value; one that reads it repeats
+    at +H and departs at -H."""
+    counts = Counter(n_plans=len(plans))
+    for value in (horizon, 0, -horizon):
+        contexts = [Context(context.goal_image, context.image, context.history, context.colors, plan=plan,
+                            delta_d=value) for plan in plans]
+        answers = [p.actions[0] for p in policy.propose(contexts, width=1)]
+        counts[f"repeat_at_{value:+d}"] += sum(answer == plan[0] for answer, plan in zip(answers, plans))
+    return counts
+
+
+def feedback_shares(counts: Counter) -> dict[str, float]:
+    """Merged `feedback_counts` as the share of the plans at each feedback value, and their number."""
+    n = counts["n_plans"]
+    return {**{key: counts[key] / max(n, 1) for key in counts if key.startswith("repeat_at_")}, "n_plans": n}
 
 
 def describe_accuracy(policy: VLMPolicy, seeds: Iterable[int], n_configs: int, level: str = "hard",

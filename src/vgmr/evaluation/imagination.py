@@ -11,7 +11,11 @@ tasks, each labelled with the expert's action (`policy_steps`). At each state:
   futures of the same plans: the share of the pairs with different true Δd that each orders as
   the truth does, and the estimate on paths whose first action the env refuses;
 - reflection: {oracle, critic} x {sim, diffusion (gated)}, reflecting at every state with the memory off:
-  how often the answer is optimal, and the optimal proposals it broke and the others it fixed.
+  how often the answer is optimal, and the optimal proposals it broke and the others it fixed. The search
+  does not depend on the value: each kind of futures is searched once a state, and both values and the
+  critic's ranking read the same paths;
+- feedback: whether the reflect prompt reads its Δd, on the plans of the search on true futures
+  (`vgmr.evaluation.accuracy.feedback_counts`).
 
 With `futures=(*FUTURES, PERFECT_GATE)` the critic and reflection also run on the UNet's futures behind
 a perfect gate (`SimGatedDynamics`: the env's rules say which actions change nothing): what a learned
@@ -35,11 +39,18 @@ import numpy as np
 from vgmr.config import Config
 from vgmr.env import AssemblyEnv, Expert, generate_task
 from vgmr.env.rules import next_state
-from vgmr.evaluation.accuracy import ExpertStep, decision_kind, ranked_pairs, reflection_counts
+from vgmr.evaluation.accuracy import (
+    ExpertStep,
+    decision_kind,
+    feedback_counts,
+    feedback_shares,
+    ranked_pairs,
+    reflection_counts,
+)
 from vgmr.models import Context, Critic, Dynamics, SimDynamics, VLMPolicy
 from vgmr.models.common import seeded
 from vgmr.models.dynamics import CHANGED_LEVEL, SimGatedDynamics
-from vgmr.planner.search import imagine_paths
+from vgmr.planner.search import ImaginedPath
 
 CHANGED_SHARE = 0.01
 """an image counts as changed when more than this share of its pixels changed"""
@@ -136,14 +147,11 @@ def dynamics_counts(step: ExpertStep, actions: list[str], dynamics: Dynamics, si
                    psnr_accepted_sum=float(psnr[accepted].sum()))
 
 
-def critic_counts(step: ExpertStep, policy: VLMPolicy, dynamics: Dynamics, sim: SimDynamics, critic: Critic,
-                  config: Config) -> Counter:
-    """The planner's K paths at the step, valued by the critic on imagined and on true futures."""
-    obs, task, state, planner = step.obs, step.obs["task"], step.obs["state"], config.planner
-    context = Context(obs["goal_image"], obs["image"], step.history, obs["colors"])
-    proposal = policy.propose([context], width=max(planner.num_paths, planner.beam_width))[0]
-    paths = imagine_paths(policy, dynamics, context, proposal, planner.num_paths, planner.beam_width,
-                          planner.horizon, task, state)
+def critic_counts(step: ExpertStep, paths: list[ImaginedPath], sim: SimDynamics, critic: Critic,
+                  horizon: int) -> Counter:
+    """The planner's K `paths` at the step (searched with the true states), valued by the critic on their
+    imagined and on their true futures."""
+    obs, task, state = step.obs, step.obs["task"], step.obs["state"]
     expert = Expert(task)
     truth = [expert.distance(state) - expert.distance(path.states[-1]) for path in paths]
     k, plans = len(paths), [path.actions for path in paths]
@@ -151,7 +159,7 @@ def critic_counts(step: ExpertStep, policy: VLMPolicy, dynamics: Dynamics, sim: 
     estimates = {}
     for name, futures in (("imagined", np.stack([p.images[-1] for p in paths])),
                           ("true", sim.render([p.states[-1] for p in paths]))):
-        estimates[name] = critic(images, futures, goals, plans).double().clamp(-planner.horizon, planner.horizon)
+        estimates[name] = critic(images, futures, goals, plans).double().clamp(-horizon, horizon)
         estimates[name] = estimates[name].detach().cpu().numpy()
     counts = Counter()
     for name, values in estimates.items():
@@ -180,7 +188,7 @@ def diagnose_task(seed: int, config: Config, models: dict[str, Any], per_task: i
 
 def _diagnose_steps(seed: int, config: Config, models: dict[str, Any], per_task: int,
                     steps: list[ExpertStep] | None, futures: tuple[str, ...]) -> Counter:
-    from vgmr.agents.value_guided import ValueGuidedAgent  # agents sit above evaluation's helpers
+    from vgmr.agents.value_guided import ValueGuidedAgent, executable  # agents sit above evaluation's helpers
 
     policy, critic, imagined = models["policy"], models["critic"], models["dynamics"]
     sim = SimDynamics(image_size=config.env.image_size)
@@ -190,19 +198,31 @@ def _diagnose_steps(seed: int, config: Config, models: dict[str, Any], per_task:
     agents = {(value, kind): ValueGuidedAgent(policy, dynamics_of[kind], dataclasses.replace(memory_off, value=value),
                                               critic=critic)
               for value in VALUES for kind in futures}
-    counts = Counter()
+    counts, planner = Counter(), config.planner
     for step in evenly_spread(episode_steps(policy, seed, config) if steps is None else steps, per_task):
-        actions = first_actions(policy, step, config.planner.num_paths)
+        obs = step.obs
+        context = Context(obs["goal_image"], obs["image"], step.history, obs["colors"])
+        proposal = policy.propose([context], width=max(planner.num_paths, planner.beam_width))[0]
         for name in ("unet", "gated"):
             dynamics = models["unet"] if name == "unet" else imagined
-            counts.update({f"{name}_{k}": v for k, v in dynamics_counts(step, actions, dynamics, sim).items()})
-        for kind in (kind for kind in futures if kind != "sim"):  # the critic on the true futures: `critic_counts`
-            prefix = "critic" if kind == "diffusion" else f"critic_{kind}"
-            valued = critic_counts(step, policy, dynamics_of[kind], sim, critic, config)
-            counts.update({f"{prefix}_{k}": v for k, v in valued.items()})
-        for (value, kind), agent in agents.items():
-            reflected = reflection_counts(agent, step)
-            counts.update({f"reflection_{value}_{kind}_{k}": v for k, v in reflected.items()})
+            counted = dynamics_counts(step, proposal.actions[:planner.num_paths], dynamics, sim)
+            counts.update({f"{name}_{k}": v for k, v in counted.items()})
+        for kind in futures:
+            # One search a kind of futures, which both values reflect on; the oracle's agent follows the true
+            # states, which the critic's counts read as the truth.
+            paths = agents["oracle", kind].search(obs, context, proposal)
+            if kind == "sim":  # does the reflect prompt read its feedback, on the true futures' plans
+                read = feedback_counts(policy, context, [path.actions for path in paths], planner.horizon)
+                counts.update({f"feedback_{k}": v for k, v in read.items()})
+            if kind != "sim":  # the critic on the true futures: `critic_counts`
+                valued = critic_counts(step, paths, sim, critic, planner.horizon)
+                counts.update({f"{'critic' if kind == 'diffusion' else f'critic_{kind}'}_{k}": v
+                               for k, v in valued.items()})
+            for value in VALUES:
+                action = agents[value, kind].reflect_on(obs, context, paths).action
+                final, _ = executable(action, proposal.actions[0], obs["colors"])
+                reflected = reflection_counts(obs["task"], obs["state"], proposal.actions[0], final)
+                counts.update({f"reflection_{value}_{kind}_{k}": v for k, v in reflected.items()})
         counts["states"] += 1
     sim.env.close()  # the perfect gate's too: it reads the same env
     return counts
@@ -230,6 +250,9 @@ def summarize(counts: Counter) -> dict[str, Any]:
             "refused_truth": share(f"{key}_refused_truth_sum", f"{key}_refused_paths"),
             "refused_abs_error": share(f"{key}_refused_abs_error_sum", f"{key}_refused_paths"),
             "n_refused_paths": counts[f"{key}_refused_paths"]}
+    if counts["feedback_n_plans"]:
+        result["feedback_sensitivity"] = feedback_shares(
+            Counter({key.removeprefix("feedback_"): n for key, n in counts.items() if key.startswith("feedback_")}))
     for value in VALUES:
         for futures in (*FUTURES, PERFECT_GATE):
             key = f"reflection_{value}_{futures}"
@@ -257,6 +280,12 @@ def table(metrics: dict[str, Any]) -> list[str]:
             f"pairs, true futures {c['ranking_true']:.1%} of {c['n_pairs_true']}",
             f"critic, paths whose first action is refused ({c['n_refused_paths']}): estimate "
             f"{c['refused_estimate']:+.2f}, truth {c['refused_truth']:+.2f}, mean |error| {c['refused_abs_error']:.2f}"]
+    if "feedback_sensitivity" in metrics:
+        shares = metrics["feedback_sensitivity"]
+        read = ", ".join(f"{key.removeprefix('repeat_at_')} {share:.1%}" for key, share in shares.items()
+                         if key.startswith("repeat_at_"))
+        lines.append(f"reflect prompt, answers that repeat the plan's first action when the feedback says Δd = "
+                     f"{read} (of {shares['n_plans']} plans)")
     lines.append("reflection, memory off, diffusion gated | proposal optimal | reflected optimal | fixed | broken")
     for value in VALUES:
         for futures in (*FUTURES, PERFECT_GATE):

@@ -13,7 +13,6 @@ same 9:1 split that `vgmr.training.loop.fit` held out) and returns plain numbers
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -134,18 +133,16 @@ def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 
     On `heldout_seeds` (configuration 0): the proposal accuracy of the three policies on the
     expert's states, how well the pre- and post-trained ones describe those states
     ("describe_<policy>", when trained to), what the pre-trained vision tower's head reads there
-    ("vision", when the vision stage ran), whether the reflect prompt reads the feedback
-    ("feedback_sensitivity"), and the imagination diagnostics of `vgmr.evaluation.imagination`
-    on the post-trained policy's own closed-loop states ("closed_loop": `per_task` states a task,
-    split over `processes`), and the trigger on every state of those episodes ("trigger_closed_loop":
-    `vgmr.evaluation.trigger_diagnostics`). Where the pipeline's datasets are on the disk, the critic, the
-    trigger and the dynamics on their validation splits (at most `limit` rows each); a fresh
-    clone has the shipped models but not their data, and skips those ("skipped")."""
-    from vgmr.agents.value_guided import ValueGuidedAgent
-    from vgmr.evaluation.accuracy import describe_accuracy, feedback_sensitivity, proposal_accuracy, vision_accuracy
+    ("vision", when the vision stage ran), and the imagination diagnostics of
+    `vgmr.evaluation.imagination` on the post-trained policy's own closed-loop states ("closed_loop":
+    `per_task` states a task, split over `processes`; with whether the reflect prompt reads its
+    feedback, "feedback_sensitivity"), and the trigger on every state of those episodes
+    ("trigger_closed_loop": `vgmr.evaluation.trigger_diagnostics`). Where the pipeline's datasets are
+    on the disk, the critic, the trigger and the dynamics on their validation splits (at most `limit`
+    rows each); a fresh clone has the shipped models but not their data, and skips those ("skipped")."""
+    from vgmr.evaluation.accuracy import describe_accuracy, proposal_accuracy, vision_accuracy
     from vgmr.evaluation.imagination import closed_loop_diagnostics
     from vgmr.evaluation.trigger_diagnostics import trigger_report
-    from vgmr.models.dynamics import SimDynamics
 
     cfg = pipeline.config
     policies = {name: pipeline.load_policy(name) for name in ("pretrain", "posttrain", "reflectvlm")}
@@ -161,11 +158,6 @@ def validate_pipeline(pipeline: Any, heldout_seeds: Sequence[int], limit: int = 
     if pipeline.uses_vision_stage():
         with _announced("vision tower"):
             metrics["vision"] = vision_accuracy(pipeline.load_vision(), *where)
-    oracle_sim = ValueGuidedAgent(policies["posttrain"], SimDynamics(image_size=cfg.env.image_size),
-                                  dataclasses.replace(cfg.planner, value="oracle", use_trigger=False))
-    with _announced("feedback sensitivity"):
-        metrics["feedback_sensitivity"] = feedback_sensitivity(oracle_sim, *where,
-                                                               max_states=per_task * len(heldout_seeds))
     with _announced("closed-loop imagination and trigger"):  # one play of each episode for both
         metrics["closed_loop"], rows = closed_loop_diagnostics(cfg, str(pipeline.root.parent), list(heldout_seeds),
                                                                per_task, processes, trigger_rows=True)
