@@ -92,6 +92,14 @@ def test_an_episode_file_is_current_only_with_the_record_it_would_run_with(tmp_p
     assert episode_status(store, episodes)["bc_none.csv"].startswith("stale: no usable run record")
     text, current = report(store, episodes)
     assert not current and "random_none.csv" in text and "missing" in text
+    models, files = (block.splitlines()[1:] for block in text.split("episodes in"))
+
+    def value_columns(lines: list[str]) -> set[int]:  # where each line's status starts, after its name
+        return {len(line) - len(line[2:].split(" ", 1)[1].lstrip()) for line in lines}
+
+    # each block's statuses in one column, one space after its longest name
+    assert value_columns(models) == {2 + max(map(len, stage_status(store))) + 1}
+    assert value_columns(files) == {2 + len("random_none.csv") + 1}
 
 
 def test_fields_a_method_no_longer_reads_do_not_make_its_episodes_stale(tmp_path):

@@ -114,8 +114,14 @@ def report(store: CheckpointStore, episodes: Path) -> tuple[str, bool]:
     stages, files = stage_status(store), episode_status(store, episodes)
     lines = [f"models of {store.config.scale} (trained under {store.trained_root}, else shipped under "
              f"{store.shipped_root}):"]
-    lines += [f"  {stage:<15} {value}" for stage, value in stages.items()]
+    lines += _aligned(stages)
     lines += [f"episodes in {episodes}:"]
-    lines += [f"  {name:<40} {value}" for name, value in files.items()] or ["  none"]
+    lines += _aligned(files) or ["  none"]
     current = all(v.startswith("current") for v in (*stages.values(), *files.values()))
     return "\n".join(lines), current
+
+
+def _aligned(statuses: dict[str, str]) -> list[str]:
+    """One indented line per name, the statuses in one column after the longest name."""
+    width = max(map(len, statuses), default=0)
+    return [f"  {name:<{width}} {value}" for name, value in statuses.items()]
