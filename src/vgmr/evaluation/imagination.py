@@ -24,7 +24,7 @@ gate could give at best, against the UNet's drawing of the accepted actions.
 `diagnose_task` does one task and returns raw counts, so that tasks can be split over processes;
 `summarize` turns the merged counts into the metrics and `table` into readable lines.
 `first_action_batches` gives the same states' first actions, batched, to the probes that score them
-(experiments/validity_gate, perceived_order, gate_verdicts).
+(experiments/validity_gate, gate_verdicts).
 """
 
 from __future__ import annotations
