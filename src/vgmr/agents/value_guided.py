@@ -13,6 +13,7 @@ simulator dynamics and the oracle value, never by the VLM, the critic or the tri
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Container
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -119,7 +120,7 @@ class ValueGuidedAgent(RemembersEpisode):
         return self.reflect_on(obs, context, self.search(obs, context, proposal, seconds), refused, seconds)
 
     def reflect_on(self, obs: dict[str, Any], context: Context, paths: list[ImaginedPath],
-                   refused: set[str] = frozenset(), seconds: dict[str, float] | None = None) -> Reflection:
+                   refused: Container[str] = frozenset(), seconds: dict[str, float] | None = None) -> Reflection:
         """Value the imagined `paths` and decode their K reflect contexts together: a reflection after
         its search, so that several values can reflect on one search (`vgmr.evaluation.imagination`)."""
         seconds = {} if seconds is None else seconds
