@@ -214,7 +214,7 @@ def _diagnose_steps(seed: int, config: Config, models: dict[str, Any], per_task:
             if kind == "sim":  # does the reflect prompt read its feedback, on the true futures' plans
                 read = feedback_counts(policy, context, [path.actions for path in paths], planner.horizon)
                 counts.update({f"feedback_{k}": v for k, v in read.items()})
-            if kind != "sim":  # the critic on the true futures: `critic_counts`
+            else:  # the critic on these futures and on the true ones: `critic_counts`
                 valued = critic_counts(step, paths, sim, critic, planner.horizon)
                 counts.update({f"{'critic' if kind == 'diffusion' else f'critic_{kind}'}_{k}": v
                                for k, v in valued.items()})
