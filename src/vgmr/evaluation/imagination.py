@@ -71,10 +71,14 @@ def policy_steps(policy: VLMPolicy, seed: int, config: Config, per_task: int) ->
     return evenly_spread(episode_steps(policy, seed, config), per_task)
 
 
+def step_context(step: ExpertStep) -> Context:
+    """What the policy reads at `step`."""
+    return Context(step.obs["goal_image"], step.obs["image"], step.history, step.obs["colors"])
+
+
 def first_actions(policy: VLMPolicy, step: ExpertStep, width: int) -> list[str]:
     """The planner's first actions at `step`: the policy's `width` best proposals, best first."""
-    context = Context(step.obs["goal_image"], step.obs["image"], step.history, step.obs["colors"])
-    return policy.propose([context], width=width)[0].actions
+    return policy.propose([step_context(step)], width=width)[0].actions
 
 
 @dataclasses.dataclass(frozen=True)
@@ -200,8 +204,7 @@ def _diagnose_steps(seed: int, config: Config, models: dict[str, Any], per_task:
               for value in VALUES for kind in futures}
     counts, planner = Counter(), config.planner
     for step in evenly_spread(episode_steps(policy, seed, config) if steps is None else steps, per_task):
-        obs = step.obs
-        context = Context(obs["goal_image"], obs["image"], step.history, obs["colors"])
+        obs, context = step.obs, step_context(step)
         proposal = policy.propose([context], width=max(planner.num_paths, planner.beam_width))[0]
         for name in ("unet", "gated"):
             dynamics = models["unet"] if name == "unet" else imagined
