@@ -41,6 +41,12 @@ GATE_THRESHOLDS = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95)
 ORDER_REFUSALS = ("must go in after", "blocks", "holds it in")
 """what the rules say when they refuse an action for the order the pieces go in"""
 
+
+def balanced_accuracy(refused_passed: float, accepted_stopped: float) -> float:
+    """The mean of the gate's two recalls: refused actions it stops, accepted ones it lets through."""
+    return float(1 - (refused_passed + accepted_stopped) / 2)
+
+
 parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 parser.add_argument("--split", default="tuning", choices=("tuning", "heldout"))
 parser.add_argument("--tasks", type=int, default=30)
@@ -75,11 +81,6 @@ p_validity, p_order = np.array(p_validity), np.array(p_order)
 refused = reasons != "accepted"
 print(f"{len(verbs)} first actions at {args.split} closed-loop states, {refused.sum()} refused "
       f"({dict(Counter(f'{verb}, {why}' for verb, why in zip(verbs[refused], reasons[refused])))})")
-
-
-def balanced_accuracy(refused_passed: float, accepted_stopped: float) -> float:
-    return float(1 - (refused_passed + accepted_stopped) / 2)
-
 
 inserts = verbs == "insert"
 counts = Counter(reasons[inserts])

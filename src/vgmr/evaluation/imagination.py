@@ -208,27 +208,35 @@ def _diagnose_steps(seed: int, config: Config, models: dict[str, Any], per_task:
         proposal = policy.propose([context], width=max(planner.num_paths, planner.beam_width))[0]
         for name in ("unet", "gated"):
             dynamics = models["unet"] if name == "unet" else imagined
-            counted = dynamics_counts(step, proposal.actions[:planner.num_paths], dynamics, sim)
-            counts.update({f"{name}_{k}": v for k, v in counted.items()})
+            _add(counts, name, dynamics_counts(step, proposal.actions[:planner.num_paths], dynamics, sim))
         for kind in futures:
             # One search a kind of futures, which both values reflect on; the oracle's agent follows the true
             # states, which the critic's counts read as the truth.
             paths = agents["oracle", kind].search(obs, context, proposal)
             if kind == "sim":  # does the reflect prompt read its feedback, on the true futures' plans
-                read = feedback_counts(policy, context, [path.actions for path in paths], planner.horizon)
-                counts.update({f"feedback_{k}": v for k, v in read.items()})
+                _add(counts, "feedback", feedback_counts(policy, context, [path.actions for path in paths],
+                                                         planner.horizon))
             else:  # the critic on these futures and on the true ones: `critic_counts`
-                valued = critic_counts(step, paths, sim, critic, planner.horizon)
-                counts.update({f"{'critic' if kind == 'diffusion' else f'critic_{kind}'}_{k}": v
-                               for k, v in valued.items()})
+                _add(counts, "critic" if kind == "diffusion" else f"critic_{kind}",
+                     critic_counts(step, paths, sim, critic, planner.horizon))
             for value in VALUES:
                 action = agents[value, kind].reflect_on(obs, context, paths).action
                 final, _ = executable(action, proposal.actions[0], obs["colors"])
-                reflected = reflection_counts(obs["task"], obs["state"], proposal.actions[0], final)
-                counts.update({f"reflection_{value}_{kind}_{k}": v for k, v in reflected.items()})
+                _add(counts, f"reflection_{value}_{kind}",
+                     reflection_counts(obs["task"], obs["state"], proposal.actions[0], final))
         counts["states"] += 1
     sim.env.close()  # the perfect gate's too: it reads the same env
     return counts
+
+
+def _add(counts: Counter, prefix: str, counted: Counter) -> None:
+    """Add `counted` to the merged `counts`, each key under `prefix`: one flat Counter sums across processes."""
+    counts.update({f"{prefix}_{key}": n for key, n in counted.items()})
+
+
+def _part(counts: Counter, prefix: str) -> Counter:
+    """The counts that `_add` put under `prefix`, with their own keys."""
+    return Counter({key.removeprefix(f"{prefix}_"): n for key, n in counts.items() if key.startswith(f"{prefix}_")})
 
 
 def summarize(counts: Counter) -> dict[str, Any]:
@@ -254,8 +262,7 @@ def summarize(counts: Counter) -> dict[str, Any]:
             "refused_abs_error": share(f"{key}_refused_abs_error_sum", f"{key}_refused_paths"),
             "n_refused_paths": counts[f"{key}_refused_paths"]}
     if counts["feedback_n_plans"]:
-        result["feedback_sensitivity"] = feedback_shares(
-            Counter({key.removeprefix("feedback_"): n for key, n in counts.items() if key.startswith("feedback_")}))
+        result["feedback_sensitivity"] = feedback_shares(_part(counts, "feedback"))
     for value in VALUES:
         for futures in (*FUTURES, PERFECT_GATE):
             key = f"reflection_{value}_{futures}"
