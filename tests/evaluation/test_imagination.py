@@ -76,7 +76,10 @@ def test_true_futures_read_as_imagined_ones_when_the_dynamics_are_the_simulator(
         assert r["reflected_optimal"] - r["proposal_optimal"] == pytest.approx(r["fixed"] - r["broke"])
     feedback = metrics["feedback_sensitivity"]  # read on the plans of the search on true futures
     assert feedback["n_plans"] == metrics["states"] * cfg.planner.num_paths
-    assert len(table(metrics)) == 11
+    plans = metrics["plans"]  # the policy reads the simulator's drawings as the true images they are
+    assert plans["n_continuations"] == metrics["states"] * cfg.planner.num_paths * (cfg.planner.horizon - 1)
+    assert plans["continuations_agree"] == 1
+    assert len(table(metrics)) == 12
 
 
 def test_behind_a_perfect_gate_the_simulator_s_drawings_value_and_reflect_as_the_simulator(smoke):
@@ -93,7 +96,8 @@ def test_behind_a_perfect_gate_the_simulator_s_drawings_value_and_reflect_as_the
     assert perfectly_gated["refused_paths"] > 0  # the smoke policy proposes refused actions
     assert perfectly_gated == {k.removeprefix("critic_"): v for k, v in counts.items()
                                if k.startswith("critic_") and not k.startswith(f"critic_{PERFECT_GATE}")}
-    assert len(table(metrics)) == 15 and sum("perfect gate" in line for line in table(metrics)) == 1
+    assert metrics[f"plans_{PERFECT_GATE}"] == metrics["plans"]
+    assert len(table(metrics)) == 17 and sum("perfect gate" in line for line in table(metrics)) == 2
     sim.env.close()
 
 

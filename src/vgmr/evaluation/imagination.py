@@ -10,6 +10,9 @@ tasks, each labelled with the expert's action (`policy_steps`). At each state:
 - critic: the K paths of the planner's search (gated futures), valued on their imagined futures and on the true
   futures of the same plans: the share of the pairs with different true Δd that each orders as
   the truth does, and the estimate on paths whose first action the env refuses;
+- plans: along the same paths, how often the policy proposes at an imagined image the next action it
+  proposes at the true one (`continuation_counts`): the reflect prompt reads the plans and their Δd, not
+  the imagined images;
 - reflection: {oracle, critic} x {sim, diffusion (gated)}, reflecting at every state with the memory off:
   how often the answer is optimal, and the optimal proposals it broke and the others it fixed. The search
   does not depend on the value: each kind of futures is searched once a state, and both values and the
@@ -179,6 +182,25 @@ def critic_counts(step: ExpertStep, paths: list[ImaginedPath], sim: SimDynamics,
     return counts
 
 
+def continuation_counts(step: ExpertStep, paths: list[ImaginedPath], policy: VLMPolicy, sim: SimDynamics) -> Counter:
+    """How the policy reads the imagined images of the `paths` (searched with the true states): at each later
+    depth, whether its top proposal at the imagined image is the one at the true image of the same state, after
+    the same actions. The reflect prompt reads no future image, so the plans are all the futures give it."""
+    obs = step.obs
+    imagined, states = [], []
+    for path in paths:
+        for depth in range(1, len(path.actions)):  # the search proposes path.actions[depth] here
+            history = [*step.history, *path.actions[:depth]]
+            imagined.append(Context(obs["goal_image"], path.images[depth - 1], history, obs["colors"]))
+            states.append(path.states[depth - 1])
+    if not imagined:
+        return Counter()
+    true = [dataclasses.replace(context, image=image) for context, image in zip(imagined, sim.render(states))]
+    at_imagined, at_true = (policy.propose(contexts, width=1) for contexts in (imagined, true))
+    return Counter(continuations=len(imagined),
+                   agree=sum(a.actions[0] == b.actions[0] for a, b in zip(at_imagined, at_true)))
+
+
 def diagnose_task(seed: int, config: Config, models: dict[str, Any], per_task: int,
                   steps: list[ExpertStep] | None = None, futures: tuple[str, ...] = FUTURES) -> Counter:
     """Every count of the module's diagnostics on task `seed` (`models`: policy, critic, unet and the
@@ -217,8 +239,9 @@ def _diagnose_steps(seed: int, config: Config, models: dict[str, Any], per_task:
                 _add(counts, "feedback", feedback_counts(policy, context, [path.actions for path in paths],
                                                          planner.horizon))
             else:  # the critic on these futures and on the true ones: `critic_counts`
-                _add(counts, "critic" if kind == "diffusion" else f"critic_{kind}",
-                     critic_counts(step, paths, sim, critic, planner.horizon))
+                suffix = "" if kind == "diffusion" else f"_{kind}"
+                _add(counts, f"critic{suffix}", critic_counts(step, paths, sim, critic, planner.horizon))
+                _add(counts, f"plans{suffix}", continuation_counts(step, paths, policy, sim))
             for value in VALUES:
                 action = agents[value, kind].reflect_on(obs, context, paths).action
                 final, _ = executable(action, proposal.actions[0], obs["colors"])
@@ -261,6 +284,9 @@ def summarize(counts: Counter) -> dict[str, Any]:
             "refused_truth": share(f"{key}_refused_truth_sum", f"{key}_refused_paths"),
             "refused_abs_error": share(f"{key}_refused_abs_error_sum", f"{key}_refused_paths"),
             "n_refused_paths": counts[f"{key}_refused_paths"]}
+    for key in ("plans", *([f"plans_{PERFECT_GATE}"] if perfect_gate_asked else [])):
+        result[key] = {"continuations_agree": share(f"{key}_agree", f"{key}_continuations"),
+                       "n_continuations": counts[f"{key}_continuations"]}
     if counts["feedback_n_plans"]:
         result["feedback_sensitivity"] = feedback_shares(_part(counts, "feedback"))
     for value in VALUES:
@@ -290,6 +316,10 @@ def table(metrics: dict[str, Any]) -> list[str]:
             f"pairs, true futures {c['ranking_true']:.1%} of {c['n_pairs_true']}",
             f"critic, paths whose first action is refused ({c['n_refused_paths']}): estimate "
             f"{c['refused_estimate']:+.2f}, truth {c['refused_truth']:+.2f}, mean |error| {c['refused_abs_error']:.2f}"]
+    for key, futures in (("plans", "imagined"), (f"plans_{PERFECT_GATE}", "behind a perfect gate")):
+        if key in metrics:
+            lines.append(f"search, next action at an imagined image ({futures}) the one proposed at the true image: "
+                         f"{metrics[key]['continuations_agree']:.1%} of {metrics[key]['n_continuations']}")
     if "feedback_sensitivity" in metrics:
         shares = metrics["feedback_sensitivity"]
         read = ", ".join(f"{key.removeprefix('repeat_at_')} {share:.1%}" for key, share in shares.items()
