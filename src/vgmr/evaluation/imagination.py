@@ -316,9 +316,9 @@ def table(metrics: dict[str, Any]) -> list[str]:
             f"pairs, true futures {c['ranking_true']:.1%} of {c['n_pairs_true']}",
             f"critic, paths whose first action is refused ({c['n_refused_paths']}): estimate "
             f"{c['refused_estimate']:+.2f}, truth {c['refused_truth']:+.2f}, mean |error| {c['refused_abs_error']:.2f}"]
-    for key, futures in (("plans", "imagined"), (f"plans_{PERFECT_GATE}", "behind a perfect gate")):
+    for key, futures in (("plans", "imagined futures"), (f"plans_{PERFECT_GATE}", "futures behind a perfect gate")):
         if key in metrics:
-            lines.append(f"search, next action at an imagined image ({futures}) the one proposed at the true image: "
+            lines.append(f"search on {futures}, next actions the policy proposes as at the true image: "
                          f"{metrics[key]['continuations_agree']:.1%} of {metrics[key]['n_continuations']}")
     if "feedback_sensitivity" in metrics:
         shares = metrics["feedback_sensitivity"]
