@@ -8,12 +8,15 @@ pre-trained learner's search plans at its own states), imagines each plan's firs
 the shipped dynamics (behind the gate when `--set dynamics__gate_refusals=true` says so), and
 fine-tunes the shipped post-trained policy on propose examples at every depth: the imagined image
 after the plan's first actions, with them appended to the history, answered with the expert's action
-at the true state there; beside each, the same example at the true image. The policy is written to
+at the true state there; beside each, the same example at the true image, and `--reflect-rows` of the
+rollouts' reflect rows, so that the reflect prompt keeps what post-training taught it (without them,
+one epoch on propose examples alone made the answers follow the feedback less). The policy is written to
 ROOT's posttrain checkpoint, where `vgmr validate --results ROOT` and `vgmr eval --results ROOT`
 read it.
 
-    python experiments/policy_imagined/run.py --results ROOT [--rows 2000] [--epochs 1] [--lr 1e-4] \
-        [--set dynamics__gate_refusals=true --set validity__insert_threshold=0.95 --set validity__order_pick_ups=true]
+    python experiments/policy_imagined/run.py --results ROOT [--rows 2000] [--reflect-rows 8000] [--epochs 1] \
+        [--lr 1e-4] [--set dynamics__gate_refusals=true --set validity__insert_threshold=0.95 \
+        --set validity__order_pick_ups=true]
 """
 
 import argparse
@@ -22,6 +25,7 @@ import time
 
 import numpy as np
 import torch
+from torch.utils.data import ConcatDataset, Subset
 
 from vgmr.config import TrainConfig, load_config, parse_override
 from vgmr.data import ImageDataset
@@ -29,12 +33,13 @@ from vgmr.env import Expert, State, Task
 from vgmr.env.rules import next_state
 from vgmr.models import Context, SimDynamics
 from vgmr.training.pipeline import Pipeline
-from vgmr.training.policy import train_policy
+from vgmr.training.policy import PolicyExamples, train_policy
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--results", required=True, help="results root whose rollouts stage wrote the reflect rows; "
                                                      "the fine-tuned policy goes to its posttrain checkpoint")
 parser.add_argument("--rows", type=int, default=2000, help="reflect rows (search plans) to imagine")
+parser.add_argument("--reflect-rows", type=int, default=8000, help="the rollouts' reflect rows trained beside them")
 parser.add_argument("--epochs", type=int, default=1, help="fine-tuning epochs")
 parser.add_argument("--lr", type=float, default=1e-4, help="fine-tuning learning rate (cosine schedule)")
 parser.add_argument("--set", action="append", default=[], metavar="SECTION__FIELD=VALUE",
@@ -81,7 +86,9 @@ print(f"{len(examples)} examples (half at imagined images) in {time.perf_counter
 
 config = TrainConfig(lr=args.lr, schedule="cosine", warmup_steps=20, max_epochs=args.epochs, patience=1,
                      batch_size=cfg.train_posttrain.batch_size)
-result = train_policy(pipeline.load_policy("posttrain"), examples, config, pipeline.checkpoint("posttrain"),
-                      fingerprint=f"policy_imagined-{args.rows}-{args.epochs}-{args.lr}-{args.set}", seed=cfg.seed,
-                      run_config=cfg)
+reflect = PolicyExamples(pipeline.data_dir("rollouts") / "reflect", "reflect")
+replayed = Subset(reflect, np.random.default_rng(cfg.seed + 1).permutation(len(reflect))[:args.reflect_rows].tolist())
+result = train_policy(pipeline.load_policy("posttrain"), ConcatDataset([examples, replayed]), config,
+                      pipeline.checkpoint("posttrain"), seed=cfg.seed, run_config=cfg,
+                      fingerprint=f"policy_imagined-{args.rows}-{args.reflect_rows}-{args.epochs}-{args.lr}-{args.set}")
 print(result)
