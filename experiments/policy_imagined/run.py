@@ -31,6 +31,7 @@ from vgmr.config import TrainConfig, load_config, parse_override
 from vgmr.data import ImageDataset
 from vgmr.env import Expert, State, Task
 from vgmr.env.rules import next_state
+from vgmr.evaluation.validation import imagine_plans
 from vgmr.models import Context, SimDynamics
 from vgmr.training.pipeline import Pipeline
 from vgmr.training.policy import PolicyExamples, train_policy
@@ -66,10 +67,8 @@ generator = torch.Generator().manual_seed(cfg.seed)
 for depth in range(1, max(len(row["plan"]) for row in rows)):
     active = [i for i, row in enumerate(rows) if depth < len(row["plan"])]
     with torch.no_grad():
-        for at in range(0, len(active), 64):
-            batch = active[at:at + 64]
-            frames[batch] = dynamics.imagine(frames[batch], [rows[i]["plan"][depth - 1] for i in batch],
-                                             goal_images=goals[batch], generator=generator)
+        frames[active] = imagine_plans(dynamics, frames[active], [[rows[i]["plan"][depth - 1]] for i in active],
+                                       batch_size=64, goal_images=goals[active], generator=generator)
     for i in active:
         states[i] = next_state(tasks[i], states[i], rows[i]["plan"][depth - 1])
         after.append((i, depth, frames[i].copy(), states[i]))

@@ -186,12 +186,11 @@ def continuation_counts(step: ExpertStep, paths: list[ImaginedPath], policy: VLM
     """How the policy reads the imagined images of the `paths` (searched with the true states): at each later
     depth, whether its top proposal at the imagined image is the one at the true image of the same state, after
     the same actions. The reflect prompt reads no future image, so the plans are all the futures give it."""
-    obs = step.obs
-    imagined, states = [], []
+    imagined, states, at_step = [], [], step_context(step)
     for path in paths:
         for depth in range(1, len(path.actions)):  # the search proposes path.actions[depth] here
-            history = [*step.history, *path.actions[:depth]]
-            imagined.append(Context(obs["goal_image"], path.images[depth - 1], history, obs["colors"]))
+            imagined.append(dataclasses.replace(at_step, image=path.images[depth - 1],
+                                                history=[*at_step.history, *path.actions[:depth]]))
             states.append(path.states[depth - 1])
     if not imagined:
         return Counter()
