@@ -2,6 +2,7 @@
 
 import csv
 import errno
+import json
 import os
 import re
 
@@ -137,9 +138,10 @@ def test_an_up_to_date_stage_writes_nothing_and_the_log_names_the_host_and_each_
 
 
 def test_vgmr_compare_pairs_two_episode_files_by_task(tmp_path, capsys):
-    def episodes(path, successes):
-        rows = [{**dict.fromkeys(episode_files.COLUMNS, 0), "method": path.stem, "dynamics": "none", "revisions": "[]",
-                 "task_seed": seed, "config": 0, "success": int(success)} for seed, success in enumerate(successes, 1)]
+    def episodes(path, successes, reflections=0, revisions="[]"):
+        rows = [{**dict.fromkeys(episode_files.COLUMNS, 0), "method": path.stem, "dynamics": "none", "steps": 3,
+                 "reflections": reflections, "revisions": revisions, "task_seed": seed, "config": 0,
+                 "success": int(success)} for seed, success in enumerate(successes, 1)]
         with path.open("w", newline="") as handle:
             writer = csv.DictWriter(handle, fieldnames=episode_files.COLUMNS)
             writer.writeheader()
@@ -155,6 +157,11 @@ def test_vgmr_compare_pairs_two_episode_files_by_task(tmp_path, capsys):
     episodes(tmp_path / "archive" / "ours.csv", [False, True, False])
     assert main(["compare", str(tmp_path / "archive" / "ours.csv"), str(first)]) == 0
     assert capsys.readouterr().out.startswith(f"3 shared episodes: archive/ours 33%, {tmp_path.name}/ours 67%")
+    revised = json.dumps([{"step": 0, "proposed": "a", "final": "b", "advantage_proposed": 0, "advantage_final": 1}])
+    episodes(first, [True, True, False], reflections=2, revisions=revised)
+    assert main(["compare", str(first), str(second)]) == 0
+    assert capsys.readouterr().out.strip().splitlines()[1:] == [
+        "ours: reflection replaced the proposal at 33.3 of 100 steps: fixed 33.3, broke 0.0 (net +33.3), neither 0.0"]
     with pytest.raises(SystemExit, match="vgmr compare: no episode file .*missing.csv"):
         main(["compare", str(first), str(tmp_path / "missing.csv")])
     (tmp_path / "other.csv").write_text("task_seed,config,success\n1,0,True\n")

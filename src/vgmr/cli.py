@@ -306,18 +306,24 @@ def summary(args: argparse.Namespace) -> int:
 
 
 def compare(args: argparse.Namespace) -> int:
-    """Pair two episode CSVs by task and print both success rates and the exact McNemar p."""
+    """Pair two episode CSVs by task and print both success rates and the exact McNemar p, then, for each
+    run that reflected, what its revisions of the proposal did on those episodes."""
     from vgmr.evaluation.experiments import read_episodes
-    from vgmr.evaluation.summary import paired_comparison
+    from vgmr.evaluation.summary import paired_comparison, revision_counts, shared_episodes
 
     for path in (args.first, args.second):
         if not Path(path).is_file():
             raise SystemExit(f"vgmr compare: no episode file {path}")
     try:
-        result = paired_comparison(read_episodes(Path(args.first)), read_episodes(Path(args.second)))
+        runs = read_episodes(Path(args.first)), read_episodes(Path(args.second))
+        result = paired_comparison(*runs)
     except ValueError as error:
         raise SystemExit(f"vgmr compare: {error}") from None
-    print(result.describe(*distinct_labels(Path(args.first), Path(args.second))))
+    labels = distinct_labels(Path(args.first), Path(args.second))
+    print(result.describe(*labels))
+    for label, episodes in zip(labels, shared_episodes(*runs)):
+        if episodes["reflections"].sum():
+            print(revision_counts(episodes).describe(label))
     return 0
 
 
@@ -444,7 +450,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print results/<scale>/summary.csv as a Markdown table beside the paper (summarises nothing)")
     p.set_defaults(run=summary)
     p = commands.add_parser("compare", help="two episode CSVs on the same tasks: success of each and the exact "
-                            "McNemar p of their difference")
+                            "McNemar p of their difference; for a run that reflected, the revisions of its proposal "
+                            "that fixed and that broke a step")
     p.add_argument("first", help="episode CSV")
     p.add_argument("second", help="episode CSV")
     p.set_defaults(run=compare)

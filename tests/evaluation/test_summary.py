@@ -1,9 +1,17 @@
+import json
 import math
 
 import pandas as pd
 import pytest
 
-from vgmr.evaluation.summary import mcnemar_exact, paired_comparison, summarize, wilson_interval
+from vgmr.evaluation.summary import (
+    mcnemar_exact,
+    paired_comparison,
+    revision_counts,
+    shared_episodes,
+    summarize,
+    wilson_interval,
+)
 
 
 @pytest.mark.parametrize("wins, n", [(47, 100), (3, 50), (81, 100)])
@@ -83,6 +91,29 @@ def test_a_paired_comparison_counts_the_tasks_both_runs_have():
         paired_comparison(first.assign(config=1), second)
     with pytest.raises(ValueError, match=r"episodes \[\[1, 0\]\] twice"):
         paired_comparison(pd.concat([first, first.head(1)]), second)
+
+
+def test_shared_episodes_line_up_the_two_runs_on_the_tasks_both_ran():
+    first = pd.DataFrame({"task_seed": [3, 1, 2], "config": 0, "steps": [30, 10, 20]})
+    second = pd.DataFrame({"task_seed": [2, 3, 5], "config": 0, "steps": [7, 8, 9]})
+    a, b = shared_episodes(first, second)
+    assert a["task_seed"].tolist() == b["task_seed"].tolist() == [3, 2]
+    assert (a["steps"].tolist(), b["steps"].tolist()) == ([30, 20], [8, 7])
+
+
+def revision(proposed: int, final: int) -> dict:
+    return {"step": 0, "proposed": "a", "final": "b", "advantage_proposed": proposed, "advantage_final": final}
+
+
+def test_revision_counts_tell_fixes_from_breaks():
+    episodes = pd.DataFrame({"steps": [10, 30], "revisions": [
+        json.dumps([revision(0, 1), revision(-1, 1), revision(1, 0)]),
+        json.dumps([revision(1, 1), revision(0, -1)]),
+    ]})
+    counts = revision_counts(episodes)
+    assert (counts.steps, counts.fixed, counts.broken, counts.neither) == (40, 2, 1, 2)
+    assert counts.describe("ours") == ("ours: reflection replaced the proposal at 12.5 of 100 steps: fixed 5.0, "
+                                       "broke 2.5 (net +2.5), neither 5.0")
 
 
 def test_the_exact_mcnemar_p_equals_scipys_binomial_test():

@@ -1,9 +1,11 @@
 """Per method × dynamics summaries of episode CSVs, with 95 % Wilson intervals, the summary
 as a Markdown table beside the paper's numbers (`vgmr summary --markdown`), and paired
-comparisons of two runs on the same tasks with the exact McNemar test (`vgmr compare`)."""
+comparisons of two runs on the same tasks with the exact McNemar test, and what reflection's
+revisions did to each run's progress (`vgmr compare`)."""
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -73,20 +75,64 @@ class PairedComparison:
                 f"exact McNemar p = {self.p_value:.2g}")
 
 
+EPISODE_KEY = ["task_seed", "config"]
+
+
+def shared_episodes(first: pd.DataFrame, second: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The episodes of two runs on the (task_seed, config) both ran, in the same order; each run's
+    episodes must be there once."""
+    for name, episodes in (("first", first), ("second", second)):
+        repeated = episodes.duplicated(EPISODE_KEY)
+        if repeated.any():
+            raise ValueError(f"the {name} run has episodes {episodes.loc[repeated, EPISODE_KEY].values.tolist()} "
+                             "twice; allowed: each (task_seed, config) once")
+    keys = first[EPISODE_KEY].merge(second[EPISODE_KEY], on=EPISODE_KEY)
+    if keys.empty:
+        raise ValueError("the two runs share no (task_seed, config) episode; allowed: runs on the same tasks")
+    return keys.merge(first, on=EPISODE_KEY), keys.merge(second, on=EPISODE_KEY)
+
+
 def paired_comparison(first: pd.DataFrame, second: pd.DataFrame) -> PairedComparison:
     """Pair the episodes of two runs by (task_seed, config); tasks only one run has are left out."""
-    key = ["task_seed", "config"]
-    for name, episodes in (("first", first), ("second", second)):
-        repeated = episodes.duplicated(key)
-        if repeated.any():
-            raise ValueError(f"the {name} run has episodes {episodes.loc[repeated, key].values.tolist()} twice; "
-                             "allowed: each (task_seed, config) once")
-    paired = first[[*key, "success"]].merge(second[[*key, "success"]], on=key, suffixes=("_first", "_second"))
-    if paired.empty:
-        raise ValueError("the two runs share no (task_seed, config) episode; allowed: runs on the same tasks")
-    a, b = paired["success_first"].astype(bool), paired["success_second"].astype(bool)
-    return PairedComparison(len(paired), int((a & b).sum()), int((a & ~b).sum()), int((~a & b).sum()),
+    first, second = shared_episodes(first, second)
+    a, b = first["success"].astype(bool), second["success"].astype(bool)
+    return PairedComparison(len(first), int((a & b).sum()), int((a & ~b).sum()), int((~a & b).sum()),
                             int((~a & ~b).sum()))
+
+
+@dataclass(frozen=True)
+class RevisionCounts:
+    """The steps at which reflection replaced the proposal, by what the swap did to the step's progress
+    (an optimal action brings the goal one step closer): the closed-loop counterpart of `vgmr validate`'s
+    fixed and broken."""
+
+    steps: int
+    """every step of the episodes, reflecting or not"""
+    fixed: int
+    """the proposal was not optimal, the action taken is"""
+    broken: int
+    """the proposal was optimal, the action taken is not"""
+    neither: int
+    """both optimal (several actions can be) or both not"""
+
+    def describe(self, label: str) -> str:
+        per_100 = 100 / self.steps
+        revised = self.fixed + self.broken + self.neither
+        return (f"{label}: reflection replaced the proposal at {revised * per_100:.1f} of 100 steps: fixed "
+                f"{self.fixed * per_100:.1f}, broke {self.broken * per_100:.1f} (net "
+                f"{(self.fixed - self.broken) * per_100:+.1f}), neither {self.neither * per_100:.1f}")
+
+
+def revision_counts(episodes: pd.DataFrame) -> RevisionCounts:
+    """What reflection's revisions did over `episodes` (their `revisions` column, as the harness writes it)."""
+    fixed = broken = neither = 0
+    for text in episodes["revisions"]:
+        for revision in json.loads(text):
+            proposal_optimal, final_optimal = revision["advantage_proposed"] == 1, revision["advantage_final"] == 1
+            fixed += final_optimal and not proposal_optimal
+            broken += proposal_optimal and not final_optimal
+            neither += proposal_optimal == final_optimal
+    return RevisionCounts(int(episodes["steps"].sum()), fixed, broken, neither)
 
 
 @dataclass(frozen=True)
