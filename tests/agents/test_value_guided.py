@@ -137,6 +137,25 @@ def test_imagined_paths_follow_the_true_states(setting):
     assert all(len(plan) == 3 for plan in info["plans"])
 
 
+class ContinuesWith:
+    """A continuation policy that proposes one action at every imagined image."""
+
+    def __init__(self, action: str):
+        self.action = action
+
+    def propose(self, contexts, width=None):
+        return [Proposal([self.action], [-0.5]) for _ in contexts]
+
+
+def test_the_proposing_policy_starts_the_paths_and_the_continuation_policy_continues_them(setting):
+    policy, env, obs = setting
+    agent = ValueGuidedAgent(policy, SimDynamics(env), PlannerConfig(**{**ORACLE.__dict__, "horizon": 3}))
+    agent.continuation_policy = ContinuesWith("insert red")
+    _, info = agent.act(obs, [])
+    assert info["plans"] == [[WRONG, "insert red", "insert red"], [RIGHT, "insert red", "insert red"]]
+    assert info["proposed"] == WRONG  # the proposing policy's
+
+
 @pytest.mark.parametrize("aggregation", ["decode", "best_of_n"])
 def test_one_by_one_gives_the_same_step_as_batched(setting, aggregation):
     policy, env, obs = setting

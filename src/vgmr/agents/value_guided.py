@@ -70,6 +70,9 @@ class ValueGuidedAgent(RemembersEpisode):
         if config.use_trigger and trigger is None:
             raise ValueError("planner.use_trigger needs a trained trigger (or set use_trigger=False)")
         self.policy, self.dynamics, self.config = policy, dynamics, config
+        self.continuation_policy = policy
+        """the policy that continues the paths at their imagined images (the search's later depths); the
+        proposing one, which `experiments/continuation_policy` swaps for one trained on imagined images"""
         self.critic, self.trigger = critic, trigger
         self.needs_state = config.value == "oracle" or isinstance(dynamics, SimDynamics)
         self.observed = ObservedTransitions()
@@ -171,7 +174,7 @@ class ValueGuidedAgent(RemembersEpisode):
             self.dynamics.bind(task)
         dynamics = Replaying(self.dynamics, self.observed) if self.config.replay_observed else self.dynamics
         with timed({} if seconds is None else seconds, "imagine"):
-            return imagine_paths(self.policy, dynamics, context, proposal, self.config.num_paths,
+            return imagine_paths(self.continuation_policy, dynamics, context, proposal, self.config.num_paths,
                                  self.config.beam_width, self.config.horizon, task, state, self.config.batched)
 
     def advantages(self, obs: dict[str, Any], paths: list[ImaginedPath]) -> np.ndarray:
