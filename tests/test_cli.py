@@ -5,6 +5,9 @@ import errno
 import json
 import os
 import re
+import signal
+import subprocess
+import sys
 
 import pytest
 
@@ -122,6 +125,15 @@ def test_a_stage_that_cannot_read_or_write_a_file_ends_in_one_line_naming_it(tmp
     with pytest.raises(SystemExit) as raised:
         main(["train", "critic", "--results", str(tmp_path), *TINY])
     assert one_line(raised).startswith("vgmr train: /r/smoke/")
+
+
+def test_a_reader_that_leaves_early_ends_the_command_quietly():
+    # `vgmr ... | head -1`: the pipe's reader is gone before the command writes.
+    code = "import sys; from vgmr.errors import in_one_line; sys.exit(in_one_line('x', lambda: print('.') or 0))"
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    child.stdout.close()
+    assert child.wait(timeout=60) == 128 + signal.SIGPIPE
+    assert child.stderr.read() == b""  # no traceback, and no advice about the disk
 
 
 def test_an_up_to_date_stage_writes_nothing_and_the_log_names_the_host_and_each_stages_time(tmp_path, capsys):

@@ -11,6 +11,9 @@ from __future__ import annotations
 import contextlib
 import errno
 import json
+import os
+import signal
+import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -36,9 +39,17 @@ DEFAULT_ADVICE = "check that the disk has space and the folder is writable, then
 
 
 def in_one_line(prog: str, run: Callable[[], int]) -> int:
-    """`run()`, with an `InputError` or an `OSError` turned into a one-line exit naming the path."""
+    """`run()`, with an `InputError` or an `OSError` turned into a one-line exit naming the path. A reader
+    of the output that leaves early (`vgmr compare A B | head -1`) ends it quietly, with the status of a
+    program that SIGPIPE ended (128 + 13)."""
     try:
-        return run()
+        status = run()
+        sys.stdout.flush()  # here, not at exit, so that a reader who left ends it below
+        return status
+    except BrokenPipeError:
+        # What is still buffered goes to /dev/null: the flush at exit would fail on the pipe again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + signal.SIGPIPE
     except InputError as error:
         raise SystemExit(f"{prog}: {error}") from None
     except OSError as error:  # a read-only folder, a full disk, a directory where a file was expected
