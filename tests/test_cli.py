@@ -173,7 +173,8 @@ def test_vgmr_compare_pairs_two_episode_files_by_task(tmp_path, capsys):
     episodes(first, [True, True, False], reflections=2, revisions=revised)
     assert main(["compare", str(first), str(second)]) == 0
     assert capsys.readouterr().out.strip().splitlines()[1:] == [
-        "ours: reflection replaced the proposal at 33.3 of 100 steps: fixed 33.3, broke 0.0 (net +33.3), neither 0.0"]
+        "ours: reflection replaced the proposal at 33.3 of 100 steps: fixed 33.3, broke 0.0, neither 0.0; +33.3 steps "
+        "toward the goal against the proposals'"]
     with pytest.raises(SystemExit, match="vgmr compare: no episode file .*missing.csv"):
         main(["compare", str(first), str(tmp_path / "missing.csv")])
     (tmp_path / "other.csv").write_text("task_seed,config,success\n1,0,True\n")

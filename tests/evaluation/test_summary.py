@@ -111,9 +111,9 @@ def test_revision_counts_tell_fixes_from_breaks():
         json.dumps([revision(1, 1), revision(0, -1)]),
     ]})
     counts = revision_counts(episodes)
-    assert (counts.steps, counts.fixed, counts.broken, counts.neither) == (40, 2, 1, 2)
+    assert (counts.steps, counts.fixed, counts.broken, counts.neither, counts.gained) == (40, 2, 1, 2, 1)
     assert counts.describe("ours") == ("ours: reflection replaced the proposal at 12.5 of 100 steps: fixed 5.0, "
-                                       "broke 2.5 (net +2.5), neither 5.0")
+                                       "broke 2.5, neither 5.0; +2.5 steps toward the goal against the proposals'")
 
 
 def test_the_exact_mcnemar_p_equals_scipys_binomial_test():

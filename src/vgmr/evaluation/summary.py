@@ -114,25 +114,29 @@ class RevisionCounts:
     """the proposal was optimal, the action taken is not"""
     neither: int
     """both optimal (several actions can be) or both not"""
+    gained: int
+    """the steps toward the goal the actions taken made beyond what the proposals would have made (a step's
+    advantage is +1, 0 for a refused action, -1 for one that moves away): a break to a move away costs two"""
 
     def describe(self, label: str) -> str:
         per_100 = 100 / self.steps
         revised = self.fixed + self.broken + self.neither
         return (f"{label}: reflection replaced the proposal at {revised * per_100:.1f} of 100 steps: fixed "
-                f"{self.fixed * per_100:.1f}, broke {self.broken * per_100:.1f} (net "
-                f"{(self.fixed - self.broken) * per_100:+.1f}), neither {self.neither * per_100:.1f}")
+                f"{self.fixed * per_100:.1f}, broke {self.broken * per_100:.1f}, neither {self.neither * per_100:.1f}; "
+                f"{self.gained * per_100:+.1f} steps toward the goal against the proposals'")
 
 
 def revision_counts(episodes: pd.DataFrame) -> RevisionCounts:
     """What reflection's revisions did over `episodes` (their `revisions` column, as the harness writes it)."""
-    fixed = broken = neither = 0
+    fixed = broken = neither = gained = 0
     for text in episodes["revisions"]:
         for revision in json.loads(text):
-            proposal_optimal, final_optimal = revision["advantage_proposed"] == 1, revision["advantage_final"] == 1
-            fixed += final_optimal and not proposal_optimal
-            broken += proposal_optimal and not final_optimal
-            neither += proposal_optimal == final_optimal
-    return RevisionCounts(int(episodes["steps"].sum()), fixed, broken, neither)
+            proposed, final = revision["advantage_proposed"], revision["advantage_final"]
+            fixed += final == 1 and proposed != 1
+            broken += proposed == 1 and final != 1
+            neither += (proposed == 1) == (final == 1)
+            gained += final - proposed
+    return RevisionCounts(int(episodes["steps"].sum()), fixed, broken, neither, gained)
 
 
 @dataclass(frozen=True)
