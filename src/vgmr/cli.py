@@ -451,7 +451,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=summary)
     p = commands.add_parser("compare", help="two episode CSVs on the same tasks: success of each and the exact "
                             "McNemar p of their difference; for a run that reflected, the revisions of its proposal "
-                            "that fixed and that broke a step")
+                            "that fixed and that broke a step, and the steps toward the goal they gained")
     p.add_argument("first", help="episode CSV")
     p.add_argument("second", help="episode CSV")
     p.set_defaults(run=compare)
