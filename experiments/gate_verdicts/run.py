@@ -42,6 +42,11 @@ ORDER_REFUSALS = ("must go in after", "blocks", "holds it in")
 """what the rules say when they refuse an action for the order the pieces go in"""
 
 
+def error_shares(passed: np.ndarray, refused: np.ndarray) -> tuple[float, float]:
+    """Of the refused actions, the share let through; of the accepted ones, the share stopped."""
+    return float(passed[refused].mean()), float(1 - passed[~refused].mean())
+
+
 def balanced_accuracy(refused_passed: float, accepted_stopped: float) -> float:
     """The mean of the gate's two recalls: refused actions it stops, accepted ones it lets through."""
     return float(1 - (refused_passed + accepted_stopped) / 2)
@@ -83,14 +88,15 @@ print(f"{len(verbs)} first actions at {args.split} closed-loop states, {refused.
       f"({dict(Counter(f'{verb}, {why}' for verb, why in zip(verbs[refused], reasons[refused])))})")
 
 inserts = verbs == "insert"
-counts = Counter(reasons[inserts])
+insert_reasons = reasons[inserts]
+counts = Counter(insert_reasons)
 print(f"{inserts.sum()} insertions among them ({dict(counts)})")
 model_sweep = []
 for model, probabilities in (("validity", p_validity[inserts]), ("perception", p_order[inserts])):
     for threshold in MODEL_THRESHOLDS:
-        passed = {why: int((probabilities[reasons[inserts] == why] >= threshold).sum()) for why in counts}
-        refused_passed = (passed.get("order", 0) + passed.get("other", 0)) / max(counts["order"] + counts["other"], 1)
-        accepted_stopped = 1 - passed.get("accepted", 0) / max(counts["accepted"], 1)
+        passes = probabilities >= threshold
+        passed = {why: int(passes[insert_reasons == why].sum()) for why in counts}
+        refused_passed, accepted_stopped = error_shares(passes, insert_reasons != "accepted")
         model_sweep.append({"model": model, "threshold": threshold, **{f"{why}_passed": n for why, n in passed.items()},
                             "balanced_accuracy": balanced_accuracy(refused_passed, accepted_stopped)})
         print(f"{model:10s} at {threshold}: refused for the order passed {passed.get('order', 0)}/{counts['order']}, "
@@ -108,9 +114,9 @@ for pick_ups, probabilities in ((False, inserts_alone), (True, p_order)):
         passed = gate_verdicts(by_validity, probabilities, threshold)
         let_through = Counter(f"{verb}, {why}" for verb, why, p in zip(verbs[refused], reasons[refused],
                                                                       passed[refused]) if p)
-        refused_passed, accepted_stopped = passed[refused].mean(), 1 - passed[~refused].mean()
-        gate_sweep.append({"pick_ups": pick_ups, "threshold": threshold, "refused_passed": float(refused_passed),
-                           "accepted_stopped": float(accepted_stopped), "let_through": dict(let_through),
+        refused_passed, accepted_stopped = error_shares(passed, refused)
+        gate_sweep.append({"pick_ups": pick_ups, "threshold": threshold, "refused_passed": refused_passed,
+                           "accepted_stopped": accepted_stopped, "let_through": dict(let_through),
                            "balanced_accuracy": balanced_accuracy(refused_passed, accepted_stopped)})
         print(f"{'inserts and pick-ups' if pick_ups else 'inserts alone':20s} at {threshold}: refused passed "
               f"{refused_passed:.1%} of {refused.sum()} ({dict(let_through)}), accepted stopped "
