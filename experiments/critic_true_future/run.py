@@ -5,10 +5,11 @@ the plans (continued at imagined images) and what the critic reads (the imagined
 search imagines with the UNet as in `vgmr eval`, and the policy continues and reflects on those paths,
 but the critic reads the simulator's rendering of the state each path's actions lead to. A run that
 solves what the simulated futures solve puts the gap in the critic's input image; one that solves what
-the diffusion futures solve puts it in the plans.
+the diffusion futures solve puts it in the plans. `--continuation-root ROOT` lets ROOT's post-trained
+policy continue the paths, as `experiments/continuation_policy` does.
 
-    python experiments/critic_true_future/run.py --task-seeds FILE --out CSV [--processes 2]
-        [--set section__field=value]
+    python experiments/critic_true_future/run.py --task-seeds FILE --out CSV [--continuation-root ROOT]
+        [--processes 2] [--set section__field=value]
 """
 
 import argparse
@@ -31,6 +32,7 @@ class CriticOnTrueFutures(ValueGuidedAgent):
 
     def __init__(self, agent: ValueGuidedAgent):
         super().__init__(agent.policy, agent.dynamics, agent.config, critic=agent.critic, trigger=agent.trigger)
+        self.continuation_policy = agent.continuation_policy
         self.needs_state = True  # the search follows each path's true states beside its images
         self.renderer = SimDynamics(image_size=agent.critic.config.image_size)
 
@@ -41,18 +43,26 @@ class CriticOnTrueFutures(ValueGuidedAgent):
         return super().advantages(obs, seen)
 
 
-def store(overrides: list[str]) -> CheckpointStore:
-    return CheckpointStore(load_config("default", **dict(parse_override(item) for item in overrides)), "results")
+def store(overrides: list[str], root: str = "results") -> CheckpointStore:
+    return CheckpointStore(load_config("default", **dict(parse_override(item) for item in overrides)), root)
 
 
-def make_agent(overrides: list[str]) -> CriticOnTrueFutures:
+def make_agent(overrides: list[str], continuation_root: str | None) -> CriticOnTrueFutures:
     shipped = store(overrides)
-    return CriticOnTrueFutures(build_agent(METHOD, DYNAMICS, shipped, seed=shipped.config.seed))
+    agent = build_agent(METHOD, DYNAMICS, shipped, seed=shipped.config.seed)
+    if continuation_root:
+        agent.continuation_policy = store(overrides, continuation_root).load_policy("posttrain")
+    return CriticOnTrueFutures(agent)
 
 
-def make_record(overrides: list[str]) -> dict:
+def make_record(overrides: list[str], continuation_root: str | None) -> dict:
     shipped = store(overrides)
-    return {**agent_record(METHOD, DYNAMICS, shipped, seed=shipped.config.seed), "critic_reads": "true futures"}
+    record = {**agent_record(METHOD, DYNAMICS, shipped, seed=shipped.config.seed), "critic_reads": "true futures"}
+    if continuation_root:
+        continuing = store(overrides, continuation_root)
+        record["continuation_policy"] = {"fingerprint": continuing.fingerprint("posttrain"),
+                                         "weights": continuing.weights_digest("posttrain")}
+    return record
 
 
 if __name__ == "__main__":
@@ -60,8 +70,11 @@ if __name__ == "__main__":
     parser.add_argument("--task-seeds", required=True, help="file of task seeds, one a line")
     parser.add_argument("--out", required=True, help="episode CSV (finished episodes are kept and skipped)")
     parser.add_argument("--processes", type=int, default=2, help="processes of one thread each")
+    parser.add_argument("--continuation-root", help="results root whose default/checkpoints/posttrain continues "
+                        "the paths (default: the shipped policy)")
     parser.add_argument("--set", action="append", default=[], metavar="section__field=value")
     args = parser.parse_args()
-    evaluate(partial(make_agent, args.set), METHOD, DYNAMICS, load_seeds(args.task_seeds), 1, args.out,
-             store(args.set).config.env, processes=args.processes, make_record=partial(make_record, args.set))
+    agent = (args.set, args.continuation_root)
+    evaluate(partial(make_agent, *agent), METHOD, DYNAMICS, load_seeds(args.task_seeds), 1, args.out,
+             store(args.set).config.env, processes=args.processes, make_record=partial(make_record, *agent))
     print(f"episodes in {args.out}")
