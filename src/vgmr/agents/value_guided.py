@@ -72,7 +72,7 @@ class ValueGuidedAgent(RemembersEpisode):
         self.policy, self.dynamics, self.config = policy, dynamics, config
         self.continuation_policy = policy
         """the policy that continues the paths at their imagined images (the search's later depths); the
-        proposing one, which `experiments/continuation_policy` swaps for one trained on imagined images"""
+        proposing one, which `experiments/search_parts` swaps for one trained on imagined images"""
         self.critic, self.trigger = critic, trigger
         self.needs_state = config.value == "oracle" or isinstance(dynamics, SimDynamics)
         self.observed = ObservedTransitions()
