@@ -136,6 +136,27 @@ def test_a_reader_that_leaves_early_ends_the_command_quietly():
     assert child.stderr.read() == b""  # no traceback, and no advice about the disk
 
 
+def test_a_sigterm_mid_step_keeps_the_steps_time_and_ends_in_one_line(tmp_path):
+    # `kill`, or a stopped `make`: the step's time is recorded as interrupted, as after Ctrl-C.
+    code = ("import sys, time; from pathlib import Path; from vgmr.errors import in_one_line; "
+            "from vgmr.reproduce import StepTimes\n"
+            "times = StepTimes(Path(sys.argv[1]), 'smoke')\n"
+            "def run():\n"
+            "    with times.measure('pretrain'):\n"
+            "        print('started', flush=True)\n"
+            "        time.sleep(600)\n"
+            "sys.exit(in_one_line('vgmr reproduce', run))")
+    child = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    assert child.stdout.readline() == "started\n"
+    child.send_signal(signal.SIGTERM)
+    assert child.wait(timeout=60) == 128 + signal.SIGTERM
+    assert child.stderr.read() == "vgmr reproduce: terminated (SIGTERM); the same command resumes\n"
+    (record,) = tmp_path.glob("*.json")
+    call = json.loads(record.read_text())
+    assert call["interrupted"] == ["pretrain"] and call["seconds"]["pretrain"] >= 0
+
+
 def test_an_up_to_date_stage_writes_nothing_and_the_log_names_the_host_and_each_stages_time(tmp_path, capsys):
     from vgmr.provenance import host
 

@@ -2,8 +2,8 @@
 
 `InputError` is a `ValueError` whose message names the file or value at fault and what to do;
 the entry points (`vgmr`, `make reproduce`, the notebook runner) print it, and any `OSError`, as
-one line instead of a traceback (`in_one_line`). This module imports nothing from vgmr, so that
-every layer can raise through it.
+one line instead of a traceback (`in_one_line`), and a SIGTERM as they end a Ctrl-C (`Terminated`).
+This module imports nothing from vgmr, so that every layer can raise through it.
 """
 
 from __future__ import annotations
@@ -24,6 +24,16 @@ class InputError(ValueError):
     the path or the value and what to do about it."""
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (`kill`, a stopped `make`, a scheduler's time limit), raised where the program is, as Ctrl-C's
+    `KeyboardInterrupt` is: the `finally` blocks run, so an interrupted step keeps the time it ran
+    (`vgmr.reproduce.StepTimes`) and the same command resumes. The default action would end the process at once."""
+
+
+def _raise_terminated(signum: int, frame: Any) -> None:
+    raise Terminated(f"signal {signal.Signals(signum).name}")
+
+
 # What to do about an OSError, by its errno; the default covers the rest.
 ADVICE = {
     errno.ENOSPC: "free some disk space and run the same command again (it resumes)",
@@ -41,7 +51,9 @@ DEFAULT_ADVICE = "check that the disk has space and the folder is writable, then
 def in_one_line(prog: str, run: Callable[[], int]) -> int:
     """`run()`, with an `InputError` or an `OSError` turned into a one-line exit naming the path. A reader
     of the output that leaves early (`vgmr compare A B | head -1`) ends it quietly, with the status of a
-    program that SIGPIPE ended (128 + 13)."""
+    program that SIGPIPE ended (128 + 13). A SIGTERM ends it as Ctrl-C would, after its `finally` blocks, with one
+    line and the status of a program that SIGTERM ended (128 + 15)."""
+    before = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         status = run()
         sys.stdout.flush()  # here, not at exit, so that a reader who left ends it below
@@ -50,10 +62,15 @@ def in_one_line(prog: str, run: Callable[[], int]) -> int:
         # What is still buffered goes to /dev/null: the flush at exit would fail on the pipe again.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 128 + signal.SIGPIPE
+    except Terminated:
+        print(f"{prog}: terminated (SIGTERM); the same command resumes", file=sys.stderr, flush=True)
+        return 128 + signal.SIGTERM
     except InputError as error:
         raise SystemExit(f"{prog}: {error}") from None
     except OSError as error:  # a read-only folder, a full disk, a directory where a file was expected
         raise SystemExit(f"{prog}: {explain(error)}") from None
+    finally:
+        signal.signal(signal.SIGTERM, before)
 
 
 def explain(error: OSError, path: str | Path | None = None) -> str:
