@@ -70,7 +70,8 @@ def in_one_line(prog: str, run: Callable[[], int]) -> int:
     except OSError as error:  # a read-only folder, a full disk, a directory where a file was expected
         raise SystemExit(f"{prog}: {explain(error)}") from None
     finally:
-        signal.signal(signal.SIGTERM, before)
+        if before is not None:  # None: a handler that C code installed, which Python cannot put back
+            signal.signal(signal.SIGTERM, before)
 
 
 def explain(error: OSError, path: str | Path | None = None) -> str:
