@@ -17,6 +17,7 @@ import json
 from pathlib import Path
 
 from vgmr.config import load_config, parse_override
+from vgmr.errors import read_json
 from vgmr.evaluation.accuracy import proposal_accuracy
 from vgmr.models.store import CheckpointStore
 from vgmr.provenance import run_info, write_json_atomic
@@ -35,7 +36,7 @@ if __name__ == "__main__":
     shares = proposal_accuracy(store.load_policy(args.stage), load_seeds("heldout"), 1, config.env.level,
                                config.env.image_size)
     out = Path(args.out)
-    results = json.loads(out.read_text()) if out.is_file() else {}
+    results = read_json(out, "move it aside: it holds the policies scored before") if out.is_file() else {}
     results[args.name] = run_info(config, overrides=args.set, stage=args.stage, results=args.results,
                                   weights=store.weights_digest(args.stage), accuracy=shares)
     write_json_atomic(out, results)

@@ -2,7 +2,7 @@
 
 `InputError` is a `ValueError` whose message names the file or value at fault and what to do;
 the entry points (`vgmr`, `make reproduce`, the notebook runner) print it, and any `OSError`, as
-one line instead of a traceback (`in_one_line`), and a SIGTERM as they end a Ctrl-C (`Terminated`).
+one line instead of a traceback (`in_one_line`), and end on a SIGTERM as on Ctrl-C (`Terminated`).
 This module imports nothing from vgmr, so that every layer can raise through it.
 """
 
