@@ -385,8 +385,9 @@ class TrainConfig:
     """optimiser steps between mid-epoch checkpoints (0: at epoch ends only)"""
     precision: str = "float32"
     """the precision of training's forward passes: "bfloat16" runs them under `torch.autocast` (the weights, their
-    gradients and the optimizer stay float32); faster on CPUs with bfloat16 matrix units (AVX-512 BF16, AMX),
-    slower on those without (`vgmr bench stages` times both)"""
+    gradients and the optimizer stay float32) where the device computes bfloat16 natively (CPUs with AVX-512 BF16
+    or AMX, CUDA GPUs that support it), and in float32 elsewhere, where emulation would take several times as long
+    (`vgmr bench stages` times both); `done.json` records the precision a stage trained in"""
 
 
 @dataclass

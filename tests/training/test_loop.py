@@ -89,7 +89,8 @@ def test_validation_builds_no_autograd_graph(tmp_path):
     assert grad_enabled == [True] * steps + [False]
 
 
-def test_bfloat16_training_runs_the_forward_passes_in_bfloat16_and_keeps_float32_weights(tmp_path):
+def test_bfloat16_training_runs_the_forward_passes_in_bfloat16_and_keeps_float32_weights(tmp_path, monkeypatch):
+    monkeypatch.setattr("vgmr.training.loop.bfloat16_units", lambda: True)  # emulated where the CPU has none
     seen = []
     torch.manual_seed(0)
     model = Regressor()
@@ -105,13 +106,17 @@ def test_bfloat16_training_runs_the_forward_passes_in_bfloat16_and_keeps_float32
 
 
 @pytest.mark.parametrize("units", [True, False])
-def test_bfloat16_on_a_cpu_without_bfloat16_units_warns_that_it_is_emulated(tmp_path, monkeypatch, capsys, units):
+def test_bfloat16_on_a_cpu_without_bfloat16_units_trains_in_float32_and_says_so(tmp_path, monkeypatch, capsys, units):
     monkeypatch.setattr("vgmr.training.loop.bfloat16_units", lambda: units)
-    config = TrainConfig(batch_size=16, lr=0.2, max_epochs=1, precision="bfloat16")
-    train(Regressor(), tmp_path / "bfloat16", config=config)
-    train(Regressor(), tmp_path / "float32", config=replace(config, precision="float32"))
-    warnings = [line for line in capsys.readouterr().err.splitlines() if "without bfloat16 units" in line]
-    assert len(warnings) == (0 if units else 1) and (units or "precision float32" in warnings[0])
+    seen = []
+    model = Regressor()
+    model.linear.register_forward_hook(lambda module, inputs, output: seen.append(output.dtype))
+    train(model, tmp_path / "stage", config=TrainConfig(batch_size=16, lr=0.2, max_epochs=1, precision="bfloat16"))
+    trained_in = torch.bfloat16 if units else torch.float32
+    assert set(seen) == {trained_in}
+    assert json.loads((tmp_path / "stage" / "done.json").read_text())["precision"] == str(trained_in).split(".")[1]
+    notes = [line for line in capsys.readouterr().err.splitlines() if "no bfloat16 units" in line]
+    assert len(notes) == (0 if units else 1) and (units or "training in float32" in notes[0])
 
 
 class Interrupt(Exception):

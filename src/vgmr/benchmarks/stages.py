@@ -33,7 +33,7 @@ import torch
 from torch.utils.data import Dataset
 
 from vgmr.benchmarks.models import median_seconds, random_contexts
-from vgmr.config import Config, TrainConfig, load_config
+from vgmr.config import Config, load_config
 from vgmr.data import collect_demos
 from vgmr.data.io import ImageDataset, write_shard
 from vgmr.data.validity import board_rows
@@ -41,7 +41,6 @@ from vgmr.env import AssemblyEnv, generate_task
 from vgmr.models import ACTIONS, Critic, DiffusionDynamics, ValidityModel, VLMPolicy
 from vgmr.seeds import load_seeds
 from vgmr.training.components import VALIDITY_COLUMNS, validity_batch
-from vgmr.training.loop import in_precision
 from vgmr.training.policy import PolicyExamples, SceneExamples
 from vgmr.training.vision import PerceptionObjective
 
@@ -75,12 +74,12 @@ def _timed_steps_in_turn(parameters, losses: dict[str, Callable[[], torch.Tensor
 
 
 def _in_bfloat16(loss: Callable[[], torch.Tensor]) -> Callable[[], torch.Tensor]:
-    """`loss` as a stage trained with `precision = "bfloat16"` computes it: a lever for the CPUs whose
-    matrix units take bfloat16 (AVX-512 BF16, AMX); elsewhere they are emulated, and slower."""
-    bfloat16 = TrainConfig(precision="bfloat16")
+    """`loss` under bfloat16 autocast, as a stage with `precision = "bfloat16"` trains on a CPU whose matrix
+    units take bfloat16 (AVX-512 BF16, AMX). Elsewhere torch emulates them: this step shows how much slower,
+    and why training falls back to float32 there (`vgmr.training.loop.trained_precision`)."""
 
     def autocast_loss() -> torch.Tensor:
-        with in_precision(bfloat16, torch.device("cpu")):
+        with torch.autocast("cpu", dtype=torch.bfloat16):
             return loss()
     return autocast_loss
 

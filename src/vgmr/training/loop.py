@@ -104,7 +104,7 @@ def fit(
     out.mkdir(parents=True, exist_ok=True)
 
     accelerator = Accelerator()
-    _warn_if_emulated(config, accelerator.device)
+    _say_if_float32(config, accelerator.device)
     train_idx, val_idx = split_indices(len(dataset), config.val_fraction, seed)
     optimizer = torch.optim.AdamW(objective.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     scheduler = lr_schedule(optimizer, config, steps_per_epoch=max(len(train_idx) // config.batch_size, 1))
@@ -141,6 +141,7 @@ def fit(
     _load_best(load, out)
     result = FitResult(progress["best"], progress["epoch"], stopped)
     write_json_atomic(done, run_info(run_config or {}, fingerprint=fingerprint, train=asdict(config),
+                                     precision=trained_precision(config, accelerator.device),
                                      result=asdict(result), n_train=len(train_idx), n_val=len(val_idx)))
     return result
 
@@ -198,15 +199,26 @@ def _over_budget(config: TrainConfig, seconds: float) -> bool:
 
 def in_precision(config: TrainConfig, device: torch.device) -> torch.autocast:
     """The context training's forward passes run in: autocast to bfloat16 when `config.precision` says
-    so (the backward pass follows the forward's types), else a context that changes nothing."""
-    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.precision == "bfloat16")
+    so and `device` computes bfloat16 natively (the backward pass follows the forward's types), else a
+    context that changes nothing."""
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=trained_precision(config, device) == "bfloat16")
 
 
-def _warn_if_emulated(config: TrainConfig, device: torch.device) -> None:
-    """bfloat16 on a CPU without bfloat16 units trains, but torch emulates each operation: say so."""
-    if config.precision == "bfloat16" and device.type == "cpu" and not bfloat16_units():
-        print(f"warning: precision bfloat16 on {host()}, a CPU without bfloat16 units: torch emulates them, and "
-              "a step takes several times its float32 time (precision float32 is as accurate)",
+def trained_precision(config: TrainConfig, device: torch.device) -> str:
+    """The precision a stage trains in on `device`: bfloat16 where asked and computed natively (a CUDA GPU
+    that supports it, a CPU with AVX-512 BF16 or AMX), else float32. Emulated bfloat16 took 11x float32's time
+    a step (AVX2 AMD EPYC), and the two reach the same validation loss, so a recipe that asks for it stays fast
+    everywhere."""
+    if config.precision != "bfloat16":
+        return config.precision
+    native = torch.cuda.is_bf16_supported() if device.type == "cuda" else device.type == "cpu" and bfloat16_units()
+    return "bfloat16" if native else "float32"
+
+
+def _say_if_float32(config: TrainConfig, device: torch.device) -> None:
+    if config.precision == "bfloat16" and trained_precision(config, device) == "float32":
+        print(f"note: precision bfloat16 asked, but {host()} has no bfloat16 units: training in float32 (the same "
+              "validation loss in the probes; emulated bfloat16 takes several times as long a step)",
               file=sys.stderr, flush=True)
 
 
