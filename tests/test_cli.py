@@ -136,6 +136,16 @@ def test_a_reader_that_leaves_early_ends_the_command_quietly():
     assert child.stderr.read() == b""  # no traceback, and no advice about the disk
 
 
+def test_a_broken_pipe_to_another_process_is_an_error_not_a_reader_that_left():
+    # A worker that died under the command breaks its pipe; the command's own output is still read.
+    code = ("import errno, sys; from vgmr.errors import in_one_line; "
+            "sys.exit(in_one_line('x', lambda: (_ for _ in ()).throw(BrokenPipeError(errno.EPIPE, 'Broken pipe'))))")
+    child = subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=60)
+    assert child.returncode == 1
+    assert child.stderr.decode().strip() == ("x: Broken pipe; a process it wrote to ended early: see its error above, "
+                                             "then run the same command again")
+
+
 def test_a_sigterm_mid_step_keeps_the_steps_time_and_ends_in_one_line(tmp_path):
     # `kill`, or a stopped `make`: the step's time is recorded as interrupted, as after Ctrl-C.
     code = ("import sys, time; from pathlib import Path; from vgmr.errors import in_one_line; "

@@ -309,19 +309,18 @@ def compare(args: argparse.Namespace) -> int:
     """Pair two episode CSVs by task and print both success rates and the exact McNemar p, then, for each
     run that reflected, what its revisions of the proposal did on those episodes."""
     from vgmr.evaluation.experiments import read_episodes
-    from vgmr.evaluation.summary import paired_comparison, revision_counts, shared_episodes
+    from vgmr.evaluation.summary import counted_pairs, revision_counts, shared_episodes
 
     for path in (args.first, args.second):
         if not Path(path).is_file():
             raise SystemExit(f"vgmr compare: no episode file {path}")
     try:
-        runs = read_episodes(Path(args.first)), read_episodes(Path(args.second))
-        result = paired_comparison(*runs)
+        shared = shared_episodes(read_episodes(Path(args.first)), read_episodes(Path(args.second)))
     except ValueError as error:
         raise SystemExit(f"vgmr compare: {error}") from None
     labels = distinct_labels(Path(args.first), Path(args.second))
-    print(result.describe(*labels))
-    for label, episodes in zip(labels, shared_episodes(*runs)):
+    print(counted_pairs(*shared).describe(*labels))
+    for label, episodes in zip(labels, shared):
         if episodes["reflections"].sum():
             print(revision_counts(episodes).describe(label))
     return 0

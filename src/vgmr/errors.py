@@ -12,6 +12,7 @@ import contextlib
 import errno
 import json
 import os
+import select
 import signal
 import sys
 from collections.abc import Callable, Iterator
@@ -44,6 +45,7 @@ ADVICE = {
     errno.EISDIR: "a directory is where a file was expected: pass the file's path, or move the directory aside",
     errno.ENOTDIR: "a file is where a directory was expected: move the file aside",
     errno.ENOENT: "check the path",
+    errno.EPIPE: "a process it wrote to ended early: see its error above, then run the same command again",
 }
 DEFAULT_ADVICE = "check that the disk has space and the folder is writable, then run the same command again"
 
@@ -58,7 +60,9 @@ def in_one_line(prog: str, run: Callable[[], int]) -> int:
         status = run()
         sys.stdout.flush()  # here, not at exit, so that a reader who left ends it below
         return status
-    except BrokenPipeError:
+    except BrokenPipeError as error:
+        if not _stdout_reader_left():  # another pipe broke (a worker's): a failure to report
+            raise SystemExit(f"{prog}: {explain(error)}") from None
         # What is still buffered goes to /dev/null: the flush at exit would fail on the pipe again.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 128 + signal.SIGPIPE
@@ -72,6 +76,16 @@ def in_one_line(prog: str, run: Callable[[], int]) -> int:
     finally:
         if before is not None:  # None: a handler that C code installed, which Python cannot put back
             signal.signal(signal.SIGTERM, before)
+
+
+def _stdout_reader_left() -> bool:
+    """Whether standard output is a pipe whose reader has closed it (poll reports an error on its end)."""
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & select.POLLERR for _, events in poller.poll(0))
+    except (AttributeError, OSError, ValueError):  # no poll (not POSIX), or no file behind sys.stdout
+        return False
 
 
 def explain(error: OSError, path: str | Path | None = None) -> str:

@@ -94,7 +94,11 @@ def shared_episodes(first: pd.DataFrame, second: pd.DataFrame) -> tuple[pd.DataF
 
 def paired_comparison(first: pd.DataFrame, second: pd.DataFrame) -> PairedComparison:
     """Pair the episodes of two runs by (task_seed, config); tasks only one run has are left out."""
-    first, second = shared_episodes(first, second)
+    return counted_pairs(*shared_episodes(first, second))
+
+
+def counted_pairs(first: pd.DataFrame, second: pd.DataFrame) -> PairedComparison:
+    """Who solved what, of two runs' episodes already paired row by row (`shared_episodes`)."""
     a, b = first["success"].astype(bool), second["success"].astype(bool)
     return PairedComparison(len(first), int((a & b).sum()), int((a & ~b).sum()), int((~a & b).sum()),
                             int((~a & ~b).sum()))
