@@ -104,7 +104,8 @@ def fit(
     out.mkdir(parents=True, exist_ok=True)
 
     accelerator = Accelerator()
-    _say_if_float32(config, accelerator.device)
+    precision = trained_precision(config, accelerator.device)
+    _say_if_float32(config, precision)
     train_idx, val_idx = split_indices(len(dataset), config.val_fraction, seed)
     optimizer = torch.optim.AdamW(objective.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     scheduler = lr_schedule(optimizer, config, steps_per_epoch=max(len(train_idx) // config.batch_size, 1))
@@ -116,9 +117,9 @@ def fit(
     stopped, start = "max_epochs", time.perf_counter() - progress["seconds"]
     while progress["epoch"] < config.max_epochs:
         epoch = progress["epoch"]
-        train_loss = _train_epoch(accelerator, model, optimizer, scheduler, dataset, train_idx, config, collate_fn,
-                                  seed, out, progress, start)
-        with in_precision(config, accelerator.device):
+        train_loss = _train_epoch(accelerator, model, optimizer, scheduler, dataset, train_idx, config, precision,
+                                  collate_fn, seed, out, progress, start)
+        with in_precision(precision, accelerator.device):
             val_loss = evaluate_loss(model, val_loader)
         improved = val_loss < progress["best"]
         if improved:
@@ -141,7 +142,7 @@ def fit(
     _load_best(load, out)
     result = FitResult(progress["best"], progress["epoch"], stopped)
     write_json_atomic(done, run_info(run_config or {}, fingerprint=fingerprint, train=asdict(config),
-                                     precision=trained_precision(config, accelerator.device),
+                                     precision=precision,
                                      result=asdict(result), n_train=len(train_idx), n_val=len(val_idx)))
     return result
 
@@ -161,9 +162,9 @@ def lr_schedule(optimizer: torch.optim.Optimizer, config: TrainConfig, steps_per
     return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
 
 
-def _train_epoch(accelerator, model, optimizer, scheduler, dataset, train_idx, config, collate_fn, seed, out, progress,
-                 start) -> float:
-    """One pass over the training split, resuming mid-epoch at `progress["step"]`."""
+def _train_epoch(accelerator, model, optimizer, scheduler, dataset, train_idx, config, precision, collate_fn, seed, out,
+                 progress, start) -> float:
+    """One pass over the training split in `precision`, resuming mid-epoch at `progress["step"]`."""
     # The shuffle depends on (seed, epoch) only, so a resumed epoch replays the same order.
     order = torch.Generator().manual_seed(seed * 100_003 + progress["epoch"])
     loader = accelerator.prepare(DataLoader(Subset(dataset, train_idx), config.batch_size, shuffle=True,
@@ -176,7 +177,7 @@ def _train_epoch(accelerator, model, optimizer, scheduler, dataset, train_idx, c
     bar = tqdm(batches, desc=f"{out.name} epoch {progress['epoch'] + 1}", total=len(loader), initial=skipped,
                disable=not accelerator.is_local_main_process, leave=False)
     for batch in bar:
-        with in_precision(config, accelerator.device):
+        with in_precision(precision, accelerator.device):
             loss = model(batch)
         accelerator.backward(loss)
         optimizer.step()
@@ -197,11 +198,11 @@ def _over_budget(config: TrainConfig, seconds: float) -> bool:
     return bool(config.max_minutes) and seconds > 60 * config.max_minutes
 
 
-def in_precision(config: TrainConfig, device: torch.device) -> torch.autocast:
-    """The context training's forward passes run in: autocast to bfloat16 when `config.precision` says
-    so and `device` computes bfloat16 natively (the backward pass follows the forward's types), else a
+def in_precision(precision: str, device: torch.device) -> torch.autocast:
+    """The context training's forward passes run in on `device`: autocast to bfloat16 when `precision`
+    (`trained_precision`'s answer) is bfloat16 (the backward pass follows the forward's types), else a
     context that changes nothing."""
-    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=trained_precision(config, device) == "bfloat16")
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bfloat16")
 
 
 def trained_precision(config: TrainConfig, device: torch.device) -> str:
@@ -215,8 +216,8 @@ def trained_precision(config: TrainConfig, device: torch.device) -> str:
     return "bfloat16" if native else "float32"
 
 
-def _say_if_float32(config: TrainConfig, device: torch.device) -> None:
-    if config.precision == "bfloat16" and trained_precision(config, device) == "float32":
+def _say_if_float32(config: TrainConfig, precision: str) -> None:
+    if config.precision == "bfloat16" and precision == "float32":
         print(f"note: precision bfloat16 asked, but {host()} has no bfloat16 units: training in float32 (the same "
               "validation loss in the probes; emulated bfloat16 takes several times as long a step)",
               file=sys.stderr, flush=True)
