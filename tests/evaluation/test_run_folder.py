@@ -2,10 +2,12 @@
 
 import json
 
+import pandas as pd
 import pytest
 
 from vgmr.agents.catalogue import agent_record
 from vgmr.config import load_config
+from vgmr.evaluation.episode_files import part_path
 from vgmr.evaluation.harness import record_path
 from vgmr.evaluation.run_folder import STALE, agreement, compare_with_committed, set_aside_stale
 from vgmr.models.store import CheckpointStore
@@ -62,3 +64,18 @@ def test_stale_files_and_their_records_are_set_aside_and_current_ones_stay(tmp_p
     assert sorted(p.name for p in folder.glob("*.*")) == ["random_none.csv", "random_none.run.json"]
     assert capsys.readouterr().out.startswith(f"set aside {stale} (stale: no usable run record")
     assert set_aside_stale(store, folder) == []  # what is left is current
+
+
+def test_the_parts_of_a_split_evaluation_stopped_before_its_first_merge_are_kept_as_its_file(
+        tmp_path, capsys, episodes):
+    store = CheckpointStore(load_config("smoke"), tmp_path, shipped=tmp_path / "shipped")
+    folder = tmp_path / "smoke" / "episodes"
+    folder.mkdir(parents=True)
+    out = folder / "random_none.csv"  # never written: both processes were stopped mid-way
+    record_path(out).write_text(json.dumps({"random/none": {"record": agent_record("random", "none", store)}}))
+    episodes([1, 0]).to_csv(part_path(out, 0), index=False)
+    episodes([1], first_seed=2).to_csv(part_path(out, 1), index=False)
+
+    assert set_aside_stale(store, folder) == [] and capsys.readouterr().out == ""
+    assert sorted(p.name for p in folder.iterdir()) == ["random_none.csv", "random_none.run.json"]
+    assert sorted(pd.read_csv(out)["task_seed"]) == [0, 1, 2]

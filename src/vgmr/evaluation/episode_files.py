@@ -20,6 +20,7 @@ import fcntl
 import io
 import json
 import os
+import re
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -168,6 +169,11 @@ def _holder(path: Path) -> str:
 def part_path(out: Path, index: int) -> Path:
     """The episode file process `index` of a split evaluation appends to, until `merge_parts`."""
     return out.with_name(f"{out.stem}.part{index}{out.suffix}")
+
+
+def whole_path(path: Path) -> Path:
+    """The episode file that `path` belongs to: `out` for a `part_path(out, index)`, else `path` itself."""
+    return path.with_name(re.sub(r"\.part\d+$", "", path.stem) + path.suffix)
 
 
 def merge_parts(out: Path) -> Path:

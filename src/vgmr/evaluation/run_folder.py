@@ -15,7 +15,7 @@ from typing import Any
 
 import pandas as pd
 
-from vgmr.evaluation.episode_files import merge_parts
+from vgmr.evaluation.episode_files import merge_parts, whole_path
 from vgmr.evaluation.experiments import read_episodes
 from vgmr.evaluation.harness import record_path
 from vgmr.evaluation.status import episode_status
@@ -30,9 +30,10 @@ STALE = "stale"
 def set_aside_stale(store: CheckpointStore, episodes: Path) -> list[Path]:
     """Move every episode file of `episodes` that is not current (`status.episode_status`), with its
     run record, into `episodes/stale/<time>/`, one line printed per file; the files' new paths.
-    The parts of an interrupted split evaluation are merged into their file first, so that they
-    stay or go with it."""
-    for csv in sorted(episodes.glob("*.csv")):
+    The parts of an interrupted split evaluation are merged into their file first (made from them
+    when a call was stopped before its first merge), so that they stay or go with it and their
+    episodes are not run again."""
+    for csv in sorted({whole_path(path) for path in episodes.glob("*.csv")}):
         merge_parts(csv)
     stale = {name: why for name, why in episode_status(store, episodes).items() if why != "current"}
     if not stale:

@@ -17,6 +17,7 @@ from typing import Any
 from vgmr.agents.catalogue import METHODS, agent_record
 from vgmr.config import Config, with_added_fields
 from vgmr.errors import InputError
+from vgmr.evaluation.episode_files import whole_path
 from vgmr.evaluation.harness import as_now, record_changes, run_records
 from vgmr.models.store import CheckpointStore
 
@@ -87,8 +88,9 @@ def stage_status(store: CheckpointStore) -> dict[str, str]:
 
 
 def episode_status(store: CheckpointStore, episodes: Path) -> dict[str, str]:
-    """{episode file name: "current" | "stale: <why>"} for every `<method>_<dynamics>.csv` in `episodes`."""
-    return {csv.name: file_status(store, csv) for csv in sorted(episodes.glob("*.csv"))}
+    """{episode file name: "current" | "stale: <why>"} for every `<method>_<dynamics>.csv` in `episodes`
+    (not the parts of a split evaluation, which are merged into it)."""
+    return {csv.name: file_status(store, csv) for csv in sorted(episodes.glob("*.csv")) if whole_path(csv) == csv}
 
 
 def file_status(store: CheckpointStore, csv: Path) -> str:
