@@ -267,7 +267,8 @@ def evaluate(args: argparse.Namespace) -> int:
 
 
 def validate(args: argparse.Namespace) -> int:
-    """Validation metrics of every trained model; written to <results>/<scale>/validation.json."""
+    """Validation metrics of every trained model; written to <results>/<scale>/validation.json (read back
+    when that file holds the metrics of the same models and settings)."""
     import json
 
     from vgmr.evaluation import trigger_diagnostics
@@ -432,7 +433,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="CPU processes of one thread each to split the episodes over (one a core; 1 on a GPU)")
     _common(p)
     p.set_defaults(run=evaluate)
-    p = commands.add_parser("validate", help="validation metrics of every trained model (validation.json)")
+    p = commands.add_parser("validate", help="validation metrics of every trained model (validation.json; read "
+                                             "back when it holds those of the same models and settings)")
     p.add_argument("--task-seeds", default="seeds/heldout.txt",
                    help="held-out train-distribution task seeds for the policies' proposal accuracy")
     p.add_argument("--limit", type=int, default=256, help="validation rows per model at most")

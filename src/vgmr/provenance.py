@@ -78,10 +78,15 @@ def write_record_if_changed(path: str | Path, record: dict[str, Any]) -> bool:
             old = json.loads(path.read_text())
         except (OSError, ValueError):
             old = None  # unreadable: replaced by the new record
-        if isinstance(old, dict) and _without_stamp(old) == _without_stamp(json.loads(json.dumps(record, default=str))):
+        if isinstance(old, dict) and _without_stamp(old) == _without_stamp(json_values(record)):
             return False
     write_json_atomic(path, record)
     return True
+
+
+def json_values(value: Any) -> Any:
+    """`value` as it reads back from a JSON file (tuples as lists, paths and other objects as strings)."""
+    return json.loads(json.dumps(value, default=str))
 
 
 def _without_stamp(record: dict[str, Any]) -> dict[str, Any]:

@@ -1,9 +1,17 @@
-import numpy as np
-import torch
+import json
+import shutil
 
-from vgmr.config import TriggerConfig
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+
+from vgmr.config import TriggerConfig, load_config
+from vgmr.evaluation import validation
 from vgmr.evaluation.validation import imagine_plans, psnr, trigger_metrics
 from vgmr.models import Trigger
+from vgmr.provenance import json_values
+from vgmr.training.pipeline import Pipeline
 
 
 def test_psnr_of_a_known_error():
@@ -54,3 +62,34 @@ def test_imagine_plans_hands_each_row_its_goal_image():
     frames = imagine_plans(GoalShift(), np.zeros((3, 2, 2, 3), dtype=np.uint8), [["a"], ["a", "b", "c"], ["a", "b"]],
                            batch_size=2, goal_images=goals)
     assert frames[:, 0, 0, 0].tolist() == [0, 3, 4]
+
+
+@pytest.mark.slow
+def test_validation_of_the_same_models_is_read_back_and_new_weights_or_settings_are_measured_again(
+        trained, tmp_path, monkeypatch):
+    for part in ("data", "checkpoints"):
+        shutil.copytree(trained.root / part, tmp_path / "smoke" / part)
+    pipeline = Pipeline(load_config("smoke"), results=tmp_path)
+    measured, measure = [], validation.validate_pipeline
+
+    def counting_measure(*args, **kwargs):
+        measured.append(kwargs)
+        return measure(*args, **kwargs)
+
+    monkeypatch.setattr(validation, "validate_pipeline", counting_measure)
+
+    first, out = validation.write_validation(pipeline, [1900], limit=8, per_task=2)
+    again, _ = validation.write_validation(pipeline, [1900], limit=8, per_task=2)
+    assert len(measured) == 1
+    assert json.dumps(again, sort_keys=True) == json.dumps(json_values(first), sort_keys=True)
+
+    weights = next((pipeline.checkpoint("critic") / "best").rglob("*.safetensors"))
+    tensors = load_file(weights)
+    name = next(iter(tensors))
+    save_file({**tensors, name: tensors[name] * 1.01}, weights)  # as a retrained critic would change it
+    validation.write_validation(pipeline, [1900], limit=8, per_task=2)
+    assert len(measured) == 2
+    assert json.loads(out.read_text())["inputs"]["weights"]["critic"] == pipeline.store.weights_digest("critic")
+
+    validation.write_validation(pipeline, [1900], limit=8, per_task=1)
+    assert [kwargs["per_task"] for kwargs in measured] == [2, 2, 1]

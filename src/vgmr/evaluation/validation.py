@@ -110,14 +110,48 @@ def dynamics_metrics(dynamics: Dynamics, critic: Critic, transitions: dict[str, 
 
 def write_validation(pipeline: Any, task_seeds: Sequence[int], limit: int = 256, per_task: int = 7,
                      processes: int = 1) -> tuple[dict, Path]:
-    """`validate_pipeline`, saved with the config, revision and seeds as <results>/<scale>/validation.json."""
-    from vgmr.provenance import run_info, write_record_if_changed
+    """`validate_pipeline`, saved with the config, revision, seeds and `validation_inputs` as
+    <results>/<scale>/validation.json. A file that already holds the metrics of the same config and
+    inputs is read back instead: a resumed `make reproduce` reruns the pipeline notebook, and
+    measuring again would cost it minutes (8 at `default`) for the same numbers."""
+    from vgmr.errors import read_json
+    from vgmr.provenance import json_values, run_info, write_record_if_changed
 
-    metrics = validate_pipeline(pipeline, task_seeds, limit=limit, per_task=per_task, processes=processes)
     out = pipeline.root / "validation.json"
-    write_record_if_changed(out, run_info(pipeline.config, metrics=metrics, task_seeds=list(task_seeds), limit=limit,
-                                          per_task=per_task))
+    record = run_info(pipeline.config, task_seeds=list(task_seeds), limit=limit, per_task=per_task,
+                      inputs=validation_inputs(pipeline, processes))
+    if out.is_file():
+        old = read_json(out, "delete it: `vgmr validate` measures it again")
+        if all(old.get(key) == json_values(record[key]) for key in ("config", "task_seeds", "limit", "per_task",
+                                                                     "inputs")):
+            print(f"validate: {out} holds these models' metrics on these tasks: read back, not measured again "
+                  "(delete it to measure again)", flush=True)
+            return old["metrics"], out
+    metrics = validate_pipeline(pipeline, task_seeds, limit=limit, per_task=per_task, processes=processes)
+    write_record_if_changed(out, {**record, "metrics": metrics})
     return metrics, out
+
+
+def validation_inputs(pipeline: Any, processes: int) -> dict[str, Any]:
+    """What `validate_pipeline` reads besides the config and the tasks: the fingerprint and the
+    weights' digest of every finished model (trained or shipped), the datasets on the disk (the
+    split metrics need them) and the processes the closed-loop states are split over."""
+    from vgmr.training.pipeline import MODEL_STAGES
+
+    store = pipeline.store
+    finished = [stage for stage in MODEL_STAGES if _finished(store, stage)]
+    return {"models": {stage: store.fingerprint(stage) for stage in finished},
+            "weights": {stage: store.weights_digest(stage) for stage in finished},
+            "datasets": sorted(path.parent.name for path in (pipeline.root / "data").glob("*/manifest.json")),
+            "processes": processes}
+
+
+def _finished(store: Any, stage: str) -> bool:
+    try:
+        store.stage_dir(stage)
+    except FileNotFoundError:
+        return False
+    return True
 
 
 def _pearson(x: np.ndarray, y: np.ndarray) -> float:
