@@ -495,7 +495,14 @@ PRESETS: dict[str, dict[str, Any]] = {
         "data.n_gate_boards": 4, "train_gate_perception.batch_size": 8, "train_gate_perception.max_epochs": 2,
         "data.horizon": 2, "planner.num_paths": 2, "planner.mcts_simulations": 4,
     },
-    "default": {},
+    # 16 image tokens an image (patch 24 of 96 px; 36 at patch 16) and bfloat16 where the CPU computes it
+    # natively: every stage as one `vgmr train all` in 166 min on 2 AVX-512 BF16 cores (docs/reproducing.md)
+    "default": {
+        "vlm.patch_size": 24,
+        **{f"{section}.precision": "bfloat16" for section in (
+            "train_vision", "train_policy", "train_posttrain", "train_critic", "train_trigger", "train_dynamics",
+            "train_validity", "train_gate_perception")},
+    },
     "paper": {
         "env.image_size": 128,
         # The paper's models, loaded from local checkpoint directories (no hub access).
