@@ -32,6 +32,7 @@ def test_a_shipped_model_is_found_when_none_is_trained(tmp_path):
     assert not (shipped_dir / "state").exists() and (shipped_dir / "metrics.csv").exists()
 
     fresh = CheckpointStore(config, tmp_path / "fresh-clone-results", shipped=tmp_path / "shipped")
+    assert fresh.has_model("critic") and not fresh.has_model("trigger")
     assert fresh.is_shipped("critic") and fresh.fingerprint("critic") == "abc"
     for a, b in zip(_weights(fresh.load_critic()), _weights(trained)):
         assert torch.equal(a, b)
@@ -48,6 +49,7 @@ def test_a_trained_model_takes_precedence_over_the_shipped_one(tmp_path):
 
 def test_a_missing_model_names_both_places(tmp_path):
     store = CheckpointStore(load_config("smoke"), tmp_path / "results", shipped=tmp_path / "shipped")
+    assert not store.has_model("critic")
     with pytest.raises(FileNotFoundError, match="vgmr train critic") as error:
         store.stage_dir("critic")
     assert str(tmp_path / "results") in str(error.value) and str(tmp_path / "shipped") in str(error.value)

@@ -71,11 +71,10 @@ def stage_status(store: CheckpointStore) -> dict[str, str]:
     now = store.config.to_dict()
     status: dict[str, str] = {}
     for stage, (reads, upstream) in STAGE_INPUTS.items():
-        try:
-            trained_with = with_added_fields(store.record(stage).get("config", {}))
-        except FileNotFoundError:
+        if not store.has_model(stage):
             status[stage] = "missing"
             continue
+        trained_with = with_added_fields(store.record(stage).get("config", {}))
         changed = [name for name in (*reads, "seed") if _reads(trained_with, name) != _reads(now, name)]
         stale_inputs = [name for name in upstream if not status[name].startswith("current")]
         why = ([f"config {', '.join(changed)} changed"] if changed else []) + \

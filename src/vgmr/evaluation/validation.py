@@ -139,19 +139,11 @@ def validation_inputs(pipeline: Any, processes: int) -> dict[str, Any]:
     from vgmr.training.pipeline import MODEL_STAGES
 
     store = pipeline.store
-    finished = [stage for stage in MODEL_STAGES if _finished(store, stage)]
+    finished = [stage for stage in MODEL_STAGES if store.has_model(stage)]
     return {"models": {stage: store.fingerprint(stage) for stage in finished},
             "weights": {stage: store.weights_digest(stage) for stage in finished},
             "datasets": sorted(path.parent.name for path in (pipeline.root / "data").glob("*/manifest.json")),
             "processes": processes}
-
-
-def _finished(store: Any, stage: str) -> bool:
-    try:
-        store.stage_dir(stage)
-    except FileNotFoundError:
-        return False
-    return True
 
 
 def _pearson(x: np.ndarray, y: np.ndarray) -> float:

@@ -62,6 +62,10 @@ class CheckpointStore:
         raise FileNotFoundError(f"no finished {stage} checkpoint: neither {self.trained_root / stage / DONE} nor "
                                 f"{self.shipped_root / stage / DONE} exists; run `vgmr train {stage}`")
 
+    def has_model(self, stage: str) -> bool:
+        """Whether `stage` has finished training here or ships a finished checkpoint."""
+        return any((root / stage / DONE).is_file() for root in (self.trained_root, self.shipped_root))
+
     def is_shipped(self, stage: str) -> bool:
         return self.stage_dir(stage).parent == self.shipped_root
 

@@ -144,11 +144,8 @@ class Pipeline:
             if manifest.exists():
                 data = read_json(manifest, f"run `vgmr train {name}` again to rewrite it")
                 record[f"data/{name}"] = {k: data.get(k) for k in ("rows", "seconds_this_call", "git_revision")}
-        for name in MODEL_STAGES:
-            try:
-                folder = self.store.stage_dir(name)  # trained here, else shipped
-            except FileNotFoundError:
-                continue
+        for name in filter(self.store.has_model, MODEL_STAGES):
+            folder = self.store.stage_dir(name)  # trained here, else shipped
             info = self.store.record(name)
             history = read_metrics(folder / "metrics.csv")
             record[name] = {"result": info["result"], "n_train": info["n_train"], "n_val": info["n_val"],
