@@ -4,6 +4,7 @@ step across interrupted and resumed calls."""
 import itertools
 import json
 import shutil
+import time
 from datetime import datetime, timezone
 
 import pytest
@@ -49,6 +50,20 @@ def test_step_times_survive_an_interruption_keep_its_time_and_add_up_over_calls(
                                                     "stolen_percent": {"demos": 10.0, "pretrain": 10.0},
                                                     "interrupted": []}
     assert reproduce.total_seconds(tmp_path) == {"demos": 10.0, "pretrain": 10.0}
+
+
+def test_a_running_step_is_saved_as_interrupted_until_it_ends(tmp_path):
+    """What a call killed without warning leaves behind: the time its running step had run."""
+    times = StepTimes(tmp_path, "smoke", save_every=0.01)
+    with times.measure("pretrain"):
+        for _ in range(1000):  # until the running step's first save
+            if times.path.exists() and json.loads(times.path.read_text())["interrupted"] == ["pretrain"]:
+                break
+            time.sleep(0.01)
+        running = json.loads(times.path.read_text())
+    assert running["interrupted"] == ["pretrain"] and running["seconds"]["pretrain"] >= 0.0
+    ended = json.loads(times.path.read_text())
+    assert ended["interrupted"] == [] and ended["seconds"]["pretrain"] >= running["seconds"]["pretrain"]
 
 
 def test_a_corrupt_record_of_step_times_names_itself(tmp_path):

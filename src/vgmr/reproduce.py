@@ -19,6 +19,8 @@ record, a run that is interrupted and resumed keeps the times of every call, and
 
 from __future__ import annotations
 
+import threading
+import time
 from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
@@ -36,10 +38,12 @@ class StepTimes:
     """The wall time of every step of this call, and the share of the CPU time the host stole
     meanwhile (`provenance.measured`; None off Linux), in `folder`/<start time>.json. A step that
     raised (an interrupted stage) keeps the time it ran, named under "interrupted": the call that
-    resumes it does the rest, so the calls' times add up to what the step cost."""
+    resumes it does the rest, so the calls' times add up to what the step cost. A running step is
+    saved as interrupted every `save_every` seconds, so that a call killed without warning (SIGKILL,
+    a host shut down) keeps all but the last of them."""
 
-    def __init__(self, folder: Path, scale: str):
-        self.scale = scale
+    def __init__(self, folder: Path, scale: str, save_every: float = 60.0):
+        self.scale, self.save_every = scale, save_every
         started = stamp()
         self.call = {"git_revision": started["git_revision"], "started_at": started["written_at"],
                      "host": started["host"], "seconds": {}, "stolen_percent": {}, "interrupted": []}
@@ -47,16 +51,30 @@ class StepTimes:
 
     @contextmanager
     def measure(self, step: str):
+        ended = threading.Event()
+        saver = threading.Thread(target=self._save_while_running, args=(step, time.perf_counter(), ended), daemon=True)
+        saver.start()
         try:
             with measured() as took:
                 yield
         finally:
+            ended.set()
+            saver.join()
             print(f"[reproduce {self.scale}] {step}: {took}{'' if took.finished else ', interrupted'}", flush=True)
-            self.call["seconds"][step] = took.seconds
-            self.call["stolen_percent"][step] = took.stolen_percent
-            if not took.finished:
-                self.call["interrupted"].append(step)
-            write_json_atomic(self.path, self.call)
+            self._save(step, took.seconds, took.stolen_percent, interrupted=not took.finished)
+
+    def _save_while_running(self, step: str, started: float, ended: threading.Event) -> None:
+        while not ended.wait(self.save_every):
+            self._save(step, round(time.perf_counter() - started, 1), None, interrupted=True)
+
+    def _save(self, step: str, seconds: float, stolen_percent: float | None, interrupted: bool) -> None:
+        self.call["seconds"][step] = seconds
+        self.call["stolen_percent"][step] = stolen_percent
+        if interrupted and step not in self.call["interrupted"]:
+            self.call["interrupted"].append(step)
+        elif not interrupted and step in self.call["interrupted"]:
+            self.call["interrupted"].remove(step)
+        write_json_atomic(self.path, self.call)
 
 
 def total_seconds(folder: Path) -> dict[str, float]:
