@@ -48,6 +48,7 @@ class StepTimes:
         self.call = {"git_revision": started["git_revision"], "started_at": started["written_at"],
                      "host": started["host"], "seconds": {}, "stolen_percent": {}, "interrupted": []}
         self.path = Path(folder) / f"{file_name_time(started['written_at'])}.json"
+        self.finished: dict[str, bool] = {}  # step -> whether it ended without raising
 
     @contextmanager
     def measure(self, step: str):
@@ -61,19 +62,17 @@ class StepTimes:
             ended.set()
             saver.join()
             print(f"[reproduce {self.scale}] {step}: {took}{'' if took.finished else ', interrupted'}", flush=True)
-            self._save(step, took.seconds, took.stolen_percent, interrupted=not took.finished)
+            self._save(step, took.seconds, took.stolen_percent, finished=took.finished)
 
     def _save_while_running(self, step: str, started: float, ended: threading.Event) -> None:
         while not ended.wait(self.save_every):
-            self._save(step, round(time.perf_counter() - started, 1), None, interrupted=True)
+            self._save(step, round(time.perf_counter() - started, 1), None, finished=False)
 
-    def _save(self, step: str, seconds: float, stolen_percent: float | None, interrupted: bool) -> None:
+    def _save(self, step: str, seconds: float, stolen_percent: float | None, finished: bool) -> None:
         self.call["seconds"][step] = seconds
         self.call["stolen_percent"][step] = stolen_percent
-        if interrupted and step not in self.call["interrupted"]:
-            self.call["interrupted"].append(step)
-        elif not interrupted and step in self.call["interrupted"]:
-            self.call["interrupted"].remove(step)
+        self.finished[step] = finished
+        self.call["interrupted"] = [name for name, done in self.finished.items() if not done]
         write_json_atomic(self.path, self.call)
 
 
