@@ -320,7 +320,7 @@ class PlannerConfig:
     the episode (with avoid_refused), or that the episode already tried at this image (with replay_observed),
     never exits early, whatever the trigger's confidence. With the memory off, as in the paper's planner, it has
     nothing to read and the trigger alone decides; False: the trigger alone decides with the memory too
-    (results/default/trigger_alone/)"""
+    (results/archive/2026-12-21_patch16-memory/trigger_alone/)"""
     aggregation: str = "decode"
     """how the K reflect contexts become one action: decode (eqs. 3-4), best_of_n, majority"""
     value: str = "critic"
@@ -496,7 +496,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "data.horizon": 2, "planner.num_paths": 2, "planner.mcts_simulations": 4,
     },
     # 16 image tokens an image (patch 24 of 96 px; 36 at patch 16) and bfloat16 where the CPU computes it
-    # natively: every stage as one `vgmr train all` in 166 min on 2 AVX-512 BF16 cores (docs/reproducing.md)
+    # natively: every stage as one `make reproduce` in 139 and 166 min (two runs) on 2 AVX-512 BF16 cores
+    # (docs/reproducing.md)
     "default": {
         "vlm.patch_size": 24,
         **{f"{section}.precision": "bfloat16" for section in (
