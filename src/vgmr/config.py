@@ -500,9 +500,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     # (docs/reproducing.md)
     "default": {
         "vlm.patch_size": 24,
-        **{f"{section}.precision": "bfloat16" for section in (
-            "train_vision", "train_policy", "train_posttrain", "train_critic", "train_trigger", "train_dynamics",
-            "train_validity", "train_gate_perception")},
+        **{f"{section}.precision": "bfloat16" for section in TRAIN_SECTIONS},
     },
     "paper": {
         "env.image_size": 128,
